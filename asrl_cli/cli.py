@@ -1,0 +1,226 @@
+"""The `asrl` command line: thin wrappers that parse options, call the library, print with rich."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from asrl_cli.scenario.errors import ScenarioError
+
+app = typer.Typer(
+    help="Adaptive safe multi-agent RL with adaptive control barrier functions.",
+    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+)
+console = Console()
+err_console = Console(stderr=True)
+
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a scenario key, e.g. --set world.n_agents=5 (repeatable)."),
+]
+
+
+def user_errors(fn):
+    """Bad input is a message and exit code 2, never a traceback."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except ScenarioError as exc:
+            err_console.print(str(exc), markup=False, highlight=False)
+            raise typer.Exit(2) from None
+        except (ValueError, FileNotFoundError) as exc:
+            err_console.print(f"error: {exc}", markup=False, highlight=False)
+            raise typer.Exit(2) from None
+
+    return wrapper
+
+
+@app.command()
+@user_errors
+def validate(
+    scenarios: Annotated[list[str], typer.Argument(help="Scenario files or shipped names.")],
+    set_: SetOption = None,
+) -> None:
+    """Check scenario files: schema, expressions, models and barriers (all problems at once)."""
+    from asrl_cli.envs.factory import compile_file
+
+    failed = 0
+    for name in scenarios:
+        try:
+            compiled = compile_file(name, set_ or [])
+        except ScenarioError as exc:
+            failed += 1
+            err_console.print(str(exc), markup=False, highlight=False)
+            continue
+        console.print(f"[green]ok[/green] {name} ({compiled.name})")
+    if failed:
+        raise typer.Exit(2)
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of scenario files (for editor completion and validation)."""
+    from asrl_cli.scenario.schema import Scenario
+
+    sys.stdout.write(json.dumps(Scenario.model_json_schema(), indent=2) + "\n")
+
+
+@app.command(name="compile")
+@user_errors
+def compile_cmd(scenario: str, set_: SetOption = None) -> None:
+    """Show the compiled model: states, inputs, barriers (symbolic), QP size, control affinity."""
+    from asrl_cli.envs.factory import compile_file, env_from_compiled
+
+    compiled = compile_file(scenario, set_ or [])
+    model = compiled.model
+    console.print(f"[bold]{compiled.name}[/bold]  sha256 {compiled.loaded.sha256[:16]}")
+    t = Table(title="dynamics", show_lines=False)
+    for col in ("state", "input", "params", "integrator", "dt_s"):
+        t.add_column(col)
+    t.add_row(
+        ", ".join(f"{k}[{v}]" for k, v in model.state.sizes.items()),
+        ", ".join(f"{k}[{v}]" for k, v in model.input.sizes.items()),
+        ", ".join(f"{k}={v:g}" for k, v in zip(model.param_names, model.param_defaults)),
+        model.integrator, f"{model.dt_s:g}",
+    )
+    console.print(t)
+    for name, text in model.ode_text.items():
+        console.print(f"  d{name}/dt = {text}", markup=False)
+    env = env_from_compiled(compiled)
+    bt = Table(title="barriers")
+    for col in ("name", "group", "per", "rows", "h(x) (casadi)", "h(f(x,u)) affine in u"):
+        bt.add_column(col)
+    for b, rows in zip(compiled.ego_plan.barriers, env._rows_per_barrier):
+        bt.add_row(b.name, b.group, "neighbour" if b.pairwise else "ego", str(rows),
+                   str(b.h_symbolic), "yes (exact rows)" if b.affine_in_u else "no (linearised)")
+    console.print(bt)
+    f = env.filter
+    ck = compiled.spec.safety.class_k
+    console.print(
+        f"safety QP: {f.nu + f.n_gvars + f.nr} variables (u {f.nu}, gamma {f.n_gvars}, "
+        f"slack {f.nr}), {f.n_con} constraint rows; class-K {ck.form}, gamma {ck.gamma}"
+        f"{'' if ck.value is None else f' = {ck.value}'}, range {list(ck.range)}; "
+        f"infeasible -> {compiled.spec.safety.infeasible.policy}"
+    )
+    console.print(
+        f"env: observation {env.observation_space.shape[0]}, action heads {env.action_heads}"
+    )
+
+
+def _gamma_overrides(gamma: float | None, od_cbf: float | None) -> list[str]:
+    if gamma is not None and od_cbf is not None:
+        raise ValueError("give either --gamma (S-CBF) or --od-cbf (OD-CBF), not both")
+    if gamma is not None:
+        return ["safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
+    if od_cbf is not None:
+        return ["safety.class_k.gamma=optimal_decay", f"safety.class_k.value={od_cbf}"]
+    return []
+
+
+@app.command(name="eval")
+@user_errors
+def eval_cmd(
+    scenario: Annotated[str, typer.Option(help="Scenario file or shipped name.")],
+    gamma: Annotated[float | None, typer.Option(help="Fixed gamma (S-CBF).")] = None,
+    od_cbf: Annotated[float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")] = None,
+    episodes: Annotated[int, typer.Option(min=1)] = 100,
+    seed: int = 0,
+    n_agents: Annotated[int | None, typer.Option(help="Force the number of robots.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Directory for summary.json and episodes.csv.")] = None,
+    set_: SetOption = None,
+) -> None:
+    """Evaluate a controller over seeded episodes; prints a table, writes summary.json/episodes.csv."""
+    from asrl_cli.envs.factory import compile_file, env_from_compiled
+    from asrl_cli.evaluation.runner import (
+        BuiltinController, episode_seeds, run_episodes, summarize, write_results,
+    )
+
+    overrides = [*(set_ or []), *_gamma_overrides(gamma, od_cbf)]
+    compiled = compile_file(scenario, overrides)
+    env = env_from_compiled(compiled)
+    controller = BuiltinController(env)
+    label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
+    seeds = episode_seeds(seed, episodes)
+    options = {"n_agents": n_agents} if n_agents else None
+    with _progress() as progress:
+        task = progress.add_task(f"eval {compiled.name}", total=episodes)
+        records = run_episodes(env, controller, seeds, options,
+                               on_episode=lambda _: progress.advance(task))
+    summary = summarize(records, seed=seed, scenario_sha256=compiled.loaded.sha256,
+                        controller=label)
+    _print_summary(summary, title=f"{compiled.name}: {label}")
+    if out is not None:
+        write_results(out, records, summary)
+        console.print(f"wrote {out / 'summary.json'} and {out / 'episodes.csv'}")
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=True,
+    )
+
+
+def _print_summary(summary: dict, title: str) -> None:
+    t = Table(title=title)
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    t.add_column("95% CI", justify="right")
+    for key, value in summary.items():
+        if key.endswith("_ci95") or key in ("controller", "scenario_sha256"):
+            continue
+        ci = summary.get(f"{key}_ci95")
+        ci_text = f"[{ci[0]:.3f}, {ci[1]:.3f}]" if ci else ""
+        t.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value), ci_text)
+    console.print(t)
+
+
+@app.command()
+@user_errors
+def bench(
+    scenario: str,
+    agents: Annotated[str, typer.Option(help="Comma-separated robot counts.")] = "3,5,7,10",
+    steps: Annotated[int, typer.Option(min=10, help="RL steps per robot count.")] = 300,
+    gamma: float = 0.5,
+    as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable figures.")] = False,
+    set_: SetOption = None,
+) -> None:
+    """Measure env speed: RL step and env step time, ego QP solve time, per robot count."""
+    from asrl_cli.evaluation.bench import bench_scenario
+
+    counts = [int(a) for a in agents.split(",") if a.strip()]
+    rows = bench_scenario(scenario, counts, steps, gamma, set_ or [])
+    if as_json:
+        main_row = next((r for r in rows if r["n_agents"] == 5), rows[0])
+        sys.stdout.write(json.dumps({**main_row, "per_agent_count": rows}, indent=2) + "\n")
+        return
+    t = Table(title=f"asrl bench {scenario} (gamma {gamma})")
+    for col in ("n_agents", "rl_step_ms_median", "rl_step_ms_p95", "env_step_ms_median",
+                "qp_solve_us_median", "qp_solve_us_p95", "rl_steps_per_s", "h<0 steps"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(str(r["n_agents"]), f"{r['rl_step_ms_median']:.3f}", f"{r['rl_step_ms_p95']:.3f}",
+                  f"{r['env_step_ms_median']:.3f}", f"{r['qp_solve_us_median']:.1f}",
+                  f"{r['qp_solve_us_p95']:.1f}", f"{r['rl_steps_per_s']:.0f}",
+                  f"{r['h_negative_rate']:.4f}")
+    console.print(t)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

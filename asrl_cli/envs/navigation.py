@@ -1,0 +1,337 @@
+"""The multi-robot navigation env assembled from a compiled scenario.
+
+One env step (dt) runs, for all robots at once: the nominal MPC, the other robots' CBF filters
+(exact batched projections), the ego's CBF-QP (osqp, updated in place), and the true dynamics.
+One RL step repeats the decision for `frame_skip` env steps (paper: 3 x 0.1 s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from asrl_cli.behaviours.mpc import lq_mpc_first_input
+from asrl_cli.model.compile import CompiledScenario, sample
+from asrl_cli.safety.classk import gamma_from_action
+from asrl_cli.safety.filter import FilterResult, SafetyFilter
+from asrl_cli.safety.small_qp import project_batch
+from asrl_cli.worlds.navigation import spawn
+
+ROW_FEATURES = 7  # present, dx, dy, dvx, dvy, dgx, dgy
+
+
+@dataclass
+class Episode:
+    """Per-episode arrays (sampled at reset)."""
+
+    n: int
+    x: np.ndarray  # (n, nx)
+    goals: np.ndarray  # (n, 2)
+    theta: np.ndarray  # (n, np) true dynamics params
+    theta_filter: np.ndarray  # (np,) the ego filter's model params
+    u_lo: np.ndarray
+    u_hi: np.ndarray
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+    barrier_params: dict[str, np.ndarray]  # per barrier name: (n, nb), row 0 the ego
+    reactive: np.ndarray  # (n,) others that run a CBF filter
+    start_distance: float
+    steps: int = 0
+    min_distance: float = np.inf
+
+
+class NavigationEnv(gym.Env):
+    """Ego robot among others on a plane; action = [waypoint offset (e2e)] + [gamma per group]."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, compiled: CompiledScenario, render_mode: str | None = None):
+        self.compiled = compiled
+        spec = compiled.spec
+        self.world = spec.world
+        self.model = compiled.model
+        self.render_mode = render_mode
+        self.class_k = spec.safety.class_k
+        ego = spec.agents.ego
+        self.waypoint_mode = ego.nominal.target == "waypoint"
+        n_gamma = len(compiled.gamma_groups) if self.class_k.gamma == "adaptive" else 0
+        self.action_heads = {"action": 2 if self.waypoint_mode else 0, "gamma": n_gamma}
+        n_act = sum(self.action_heads.values())
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_act,), dtype=np.float32)
+        self.k_neighbours = spec.observation.neighbours
+        if self.k_neighbours is None:
+            self.k_neighbours = compiled.max_agents - 1
+        obs_dim = 4 + ROW_FEATURES * self.k_neighbours
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+
+        sl = self.model.state.slices()
+        self._p, self._v = sl["p"], sl.get("v")
+        self._rows_per_barrier = [
+            compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
+        ]
+        row_group = np.concatenate([
+            np.full(r, compiled.gamma_groups.index(b.group))
+            for r, b in zip(self._rows_per_barrier, compiled.ego_plan.barriers)
+        ])
+        inf = spec.safety.infeasible
+        self.filter = SafetyFilter(
+            self.model.nu, row_group, len(compiled.gamma_groups),
+            mode=self.class_k.gamma, gamma_range=tuple(self.class_k.range),
+            decay_penalty=self.class_k.decay_penalty, slack_penalty=inf.slack_penalty,
+            policy=inf.policy,
+            input_weights=None if spec.safety.input_weights is None
+            else np.array(spec.safety.input_weights),
+            eps_abs=spec.safety.solver.eps_abs, eps_rel=spec.safety.solver.eps_rel,
+            max_iter=spec.safety.solver.max_iter, rho=spec.safety.solver.rho,
+            polish=spec.safety.solver.polish,
+        )
+        self.ep: Episode | None = None
+        self.last_filter: FilterResult | None = None
+        self.qp_solve_us: list[float] = []  # every ego QP solve time, for benchmarks
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        options = options or {}
+        n = int(options.get("n_agents") or sample(self.world.n_agents, rng))
+        if not 2 <= n <= self.compiled.max_agents:
+            raise ValueError(f"n_agents must be in [2, {self.compiled.max_agents}], got {n}")
+        spec, model = self.compiled.spec, self.model
+        starts, goals = spawn(rng, n, self.world)
+        x = np.zeros((n, model.nx))
+        x[:, self._p] = starts
+        theta = np.empty((n, len(model.param_names)))
+        theta[0] = model.params({k: sample(v, rng) for k, v in spec.agents.ego.params.items()})
+        for i in range(1, n):
+            theta[i] = model.params({k: sample(v, rng) for k, v in spec.agents.others.params.items()})
+        theta_filter = theta[0].copy()
+        for k, v in self.compiled.ego_plan.filter_params.items():
+            theta_filter[model.param_names.index(k)] = v
+        bounds = [model.bounds(t) for t in theta]
+        x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
+        barrier_params, reactive = self._draw_barrier_params(n, rng)
+        self.filter.set_input_bounds(u_lo[0], u_hi[0])
+        self.ep = Episode(
+            n=n, x=x, goals=goals, theta=theta, theta_filter=theta_filter, u_lo=u_lo, u_hi=u_hi,
+            x_lo=x_lo, x_hi=x_hi, barrier_params=barrier_params, reactive=reactive,
+            start_distance=float(np.linalg.norm(goals[0] - starts[0])),
+        )
+        self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
+        self.last_filter = None
+        return self._observe(), {"n_agents": n, "d_s_others": self._others_param("D_s")}
+
+    def _draw_barrier_params(self, n: int, rng) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Barrier params per robot (row 0 the ego), and which other robots filter at all."""
+        ego_plan, others_plan = self.compiled.ego_plan, self.compiled.others_plan
+        params = {}
+        for b in dict.fromkeys(ego_plan.barriers + others_plan.barriers):
+            rows = np.tile(b.param_defaults, (n, 1))
+            if b in ego_plan.barriers:
+                rows[0] = ego_plan.draw(b, rng)
+            if b in others_plan.barriers:
+                rows[1:] = [others_plan.draw(b, rng) for _ in range(n - 1)]
+            params[b.name] = rows
+        reactive = np.zeros(n, dtype=bool)
+        if others_plan.barriers:
+            first = params[others_plan.barriers[0].name]
+            for i in range(1, n):
+                cond = others_plan.active_if
+                reactive[i] = True if cond is None else bool(float(cond(first[i])))
+        return params, reactive
+
+    def _others_param(self, name: str) -> list[float]:
+        """A barrier param of the other robots (e.g. their D_s), for info and rendering."""
+        for b in self.compiled.others_plan.barriers:
+            if name in b.param_names:
+                return self.ep.barrier_params[b.name][1:, b.param_names.index(name)].tolist()
+        return []
+
+    # ------------------------------------------------------------------ step
+
+    def step(self, action):
+        if self.ep is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, dtype=float).reshape(-1)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {action.shape}, expected {self.action_space.shape}")
+        n_wp = self.action_heads["action"]
+        waypoint = np.clip(action[:n_wp], -1, 1) if n_wp else None
+        gamma = self._gamma(action[n_wp:])
+        reward, cost = 0.0, 0.0
+        stats = _StepStats()
+        terminated = truncated = False
+        for _ in range(self.world.frame_skip):
+            r, collided, reached = self._sim_step(waypoint, gamma, stats)
+            reward += r
+            if collided:
+                cost = 1.0
+            terminated = collided or reached
+            truncated = self.ep.steps >= self.world.timeout_steps and not terminated
+            if terminated or truncated:
+                break
+        info = stats.info(self.ep, collided, reached and not collided, cost, gamma)
+        return self._observe(), float(reward), terminated, truncated, info
+
+    def _gamma(self, head: np.ndarray) -> np.ndarray:
+        ck = self.class_k
+        if ck.gamma == "adaptive":
+            return gamma_from_action(head, tuple(ck.range))
+        return np.full(len(self.compiled.gamma_groups), ck.value)
+
+    def _sim_step(self, waypoint, gamma, stats: "_StepStats"):
+        ep, model = self.ep, self.model
+        u_nom = self._nominal(waypoint)
+        u = self._filter_others(u_nom)
+        res = self._filter_ego(u_nom[0], gamma)
+        u[0] = res.u
+        stats.add(res, np.linalg.norm(res.u - np.clip(u_nom[0], ep.u_lo[0], ep.u_hi[0])))
+        noise = self.world.action_noise * (self.np_random.random(u.shape) - 0.5)
+        d_before = np.linalg.norm(ep.x[0, self._p] - ep.goals[0])
+        x = model.step_batch(ep.x, u + noise, ep.theta)
+        ep.x = np.clip(x, ep.x_lo, ep.x_hi)
+        ep.steps += 1
+        p = ep.x[:, self._p]
+        dist = np.linalg.norm(p[1:] - p[0], axis=1)
+        ep.min_distance = min(ep.min_distance, float(dist.min()))
+        collided = bool(np.any(dist < self.world.collision_distance_m))
+        d_after = np.linalg.norm(p[0] - ep.goals[0])
+        reached = bool(d_after < self.world.goal_tolerance_m)
+        return (d_before - d_after) / (ep.start_distance + 1e-6), collided, reached
+
+    def _nominal(self, waypoint) -> np.ndarray:
+        """MPC inputs of every robot, before any safety filter."""
+        ep, model, spec = self.ep, self.model, self.compiled.spec
+        x_next, a, b = model.linearize_batch(ep.x, np.zeros((ep.n, model.nu)), ep.theta)
+        target = np.zeros_like(ep.x)
+        target[:, self._p] = ep.goals
+        if waypoint is not None:
+            target[0, self._p] = ep.x[0, self._p] + waypoint * spec.agents.ego.nominal.waypoint_range_m
+        u = np.empty((ep.n, model.nu))
+        for rows, nominal in ((slice(0, 1), spec.agents.ego.nominal),
+                              (slice(1, ep.n), spec.agents.others.nominal)):
+            u[rows] = lq_mpc_first_input(
+                ep.x[rows], x_next[rows], a[rows], b[rows], target[rows],
+                np.asarray(nominal.state_weights), nominal.input_weight, nominal.horizon,
+            )
+        return np.clip(u, ep.u_lo, ep.u_hi)
+
+    def _filter_others(self, u_nom: np.ndarray) -> np.ndarray:
+        """Reactive robots project their MPC input with their own CBF (fixed gamma)."""
+        ep, plan = self.ep, self.compiled.others_plan
+        u = u_nom.copy()
+        owners = np.flatnonzero(ep.reactive)
+        if owners.size == 0:
+            return u
+        n, m = ep.n, ep.n - 1
+        owner_idx = np.repeat(owners, m)
+        other_idx = np.array([j for i in owners for j in range(n) if j != i])
+        g_rows, b_rows = [], []
+        for b in plan.barriers:
+            params = ep.barrier_params[b.name]
+            h, h_next, grad = b.rows_batch(
+                ep.x[owner_idx], u_nom[owner_idx], ep.x[other_idx], params[owner_idx],
+                ep.theta[owner_idx], ep.theta[other_idx],
+            )
+            rhs = (1 - plan.gamma) * h - (h_next - np.einsum("ri,ri->r", grad, u_nom[owner_idx]))
+            g_rows.append(grad.reshape(owners.size, m, -1))
+            b_rows.append(rhs.reshape(owners.size, m))
+        sol, _ = project_batch(
+            u_nom[owners], np.concatenate(g_rows, axis=1), np.concatenate(b_rows, axis=1),
+            ep.u_lo[owners], ep.u_hi[owners],
+        )
+        u[owners] = sol
+        return u
+
+    def _filter_ego(self, u_nom: np.ndarray, gamma: np.ndarray) -> FilterResult:
+        ep, plan = self.ep, self.compiled.ego_plan
+        others = np.arange(1, ep.n)
+        hs, hns, grads, actives = [], [], [], []
+        for b, rows in zip(plan.barriers, self._rows_per_barrier):
+            params = ep.barrier_params[b.name]
+            k = others.size if b.pairwise else 1
+            xo = ep.x[others] if b.pairwise else ep.x[:1]
+            h, hn, g = b.rows_batch(
+                np.repeat(ep.x[:1], k, 0), np.repeat(u_nom[None], k, 0), xo,
+                np.repeat(params[:1], k, 0), np.repeat(ep.theta_filter[None], k, 0),
+                ep.theta[others] if b.pairwise else ep.theta[:1],
+            )
+            pad = rows - k
+            hs.append(np.pad(h, (0, pad)))
+            hns.append(np.pad(hn, (0, pad)))
+            grads.append(np.pad(g, ((0, pad), (0, 0))))
+            actives.append(np.arange(rows) < k)
+        fallback = None
+        if self.compiled.fallback_fn is not None:
+            fallback = np.asarray(self.compiled.fallback_fn(ep.x[0], ep.theta[0])).ravel()
+        res = self.filter.solve(
+            u_nom, np.concatenate(hs), np.concatenate(hns), np.concatenate(grads),
+            np.concatenate(actives), gamma, fallback=fallback,
+        )
+        self.qp_solve_us.append(res.solve_us)
+        self.last_filter = res
+        return res
+
+    # ------------------------------------------------------------------ observation
+
+    def _observe(self) -> np.ndarray:
+        ep = self.ep
+        p = ep.x[:, self._p]
+        v = ep.x[:, self._v] if self._v is not None and ep.x[:, self._v].shape[1] == 2 else np.zeros_like(p)
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        obs[0:2] = ep.goals[0] - p[0]
+        obs[2:4] = v[0]
+        if ep.n > 1:
+            order = 1 + np.argsort(np.linalg.norm(p[1:] - p[0], axis=1))[: self.k_neighbours]
+            rows = np.column_stack([
+                np.ones(order.size), p[order] - p[0], v[order] - v[0], ep.goals[order] - p[0],
+            ])
+            obs[4 : 4 + rows.size] = rows.ravel()
+        return obs
+
+    # ------------------------------------------------------------------ render
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self.ep is None:
+            return None
+        from asrl_cli.envs.render import draw_navigation
+
+        return draw_navigation(self)
+
+
+class _StepStats:
+    """Aggregates the ego filter's diagnostics over the env steps of one RL step."""
+
+    def __init__(self):
+        self.results: list[FilterResult] = []
+        self.interventions: list[float] = []
+
+    def add(self, res: FilterResult, intervention: float) -> None:
+        self.results.append(res)
+        self.interventions.append(float(intervention))
+
+    def info(self, ep: Episode, collided: bool, success: bool, cost: float, gamma) -> dict:
+        last = self.results[-1]
+        h_active = last.h[last.active] if last.active.any() else np.array([np.inf])
+        return {
+            "cost": cost,
+            "collision": collided,
+            "success": success,
+            "h": last.h.copy(),
+            "h_min": float(h_active.min()),
+            "slack": last.slack.copy(),
+            "slack_max": float(max(r.slack.max(initial=0.0) for r in self.results)),
+            "intervention": float(np.mean(self.interventions)),
+            "qp_status": last.status,
+            "qp_iterations": int(last.iterations),
+            "qp_infeasible": int(sum(r.infeasible for r in self.results)),
+            "qp_solves": len(self.results),
+            "fallback": int(sum(r.fallback for r in self.results)),
+            "gamma": np.asarray(last.gamma, dtype=float).copy(),
+            "gamma_requested": np.asarray(gamma, dtype=float).copy(),
+            "min_distance": ep.min_distance,
+            "steps": ep.steps,
+        }

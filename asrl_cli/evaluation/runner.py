@@ -1,0 +1,206 @@
+"""The episode runner shared by `asrl eval` (and later grids and sweeps).
+
+Episodes get explicit seeds derived from one run seed, so a result does not depend on the order
+or the process an episode runs in. A controller is anything with `reset()` and
+`act(obs) -> action`: the built-in fixed-gamma / OD-CBF controllers, or a trained policy.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Protocol
+
+import gymnasium as gym
+import numpy as np
+
+
+class Controller(Protocol):
+    def reset(self) -> None: ...
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+class BuiltinController:
+    """Drives an env whose gamma is fixed by the scenario (S-CBF / OD-CBF).
+
+    In end-to-end scenarios the waypoint head points straight at the goal (the observation's
+    first two entries are the goal relative to the ego), so the MPC behaves as in ablation."""
+
+    def __init__(self, env: gym.Env):
+        self.heads = env.unwrapped.action_heads
+        if self.heads.get("gamma"):
+            raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        n = self.heads.get("action", 0)
+        if n == 0:
+            return np.zeros(0, dtype=np.float32)
+        direction = obs[:2] / max(float(np.linalg.norm(obs[:2])), 1e-9)
+        return np.clip(direction * min(1.0, float(np.linalg.norm(obs[:2]))), -1, 1).astype(np.float32)
+
+
+@dataclass
+class EpisodeRecord:
+    episode: int
+    seed: int
+    n_agents: int
+    success: bool
+    collision: bool
+    timeout: bool
+    length_steps: int  # decisions (RL steps)
+    sim_steps: int
+    time_to_arrival_s: float  # NaN unless success
+    min_distance_m: float
+    episode_return: float
+    episode_cost: float
+    qp_solves: int
+    qp_infeasible: int
+    fallbacks: int
+    mean_intervention: float
+    mean_gamma: float
+    min_h: float
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """Independent per-episode seeds from one run seed (stable under parallel execution)."""
+    children = np.random.SeedSequence(seed).spawn(episodes)
+    return [int(c.generate_state(1)[0]) for c in children]
+
+
+def run_episode(env: gym.Env, controller: Controller, seed: int, index: int,
+                options: dict | None = None) -> EpisodeRecord:
+    obs, info = env.reset(seed=seed, options=options)
+    controller.reset()
+    total_r = total_c = 0.0
+    length, infeasible, solves, fallbacks = 0, 0, 0, 0
+    interventions, gammas, min_h = [], [], np.inf
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, r, terminated, truncated, info = env.step(controller.act(obs))
+        total_r += r
+        total_c += info["cost"]
+        length += 1
+        infeasible += info["qp_infeasible"]
+        solves += info["qp_solves"]
+        fallbacks += info["fallback"]
+        interventions.append(info["intervention"])
+        gammas.append(float(np.mean(info["gamma"])))
+        min_h = min(min_h, info["h_min"])
+    dt = env.unwrapped.world.dt_s
+    return EpisodeRecord(
+        episode=index, seed=seed, n_agents=env.unwrapped.ep.n, success=bool(info["success"]),
+        collision=bool(info["collision"]), timeout=bool(truncated), length_steps=length,
+        sim_steps=info["steps"],
+        time_to_arrival_s=info["steps"] * dt if info["success"] else float("nan"),
+        min_distance_m=float(info["min_distance"]), episode_return=total_r, episode_cost=total_c,
+        qp_solves=solves, qp_infeasible=infeasible, fallbacks=fallbacks,
+        mean_intervention=float(np.mean(interventions)), mean_gamma=float(np.mean(gammas)),
+        min_h=float(min_h),
+    )
+
+
+def run_episodes(env: gym.Env, controller: Controller, seeds: Iterable[int],
+                 options: dict | None = None,
+                 on_episode: Callable[[EpisodeRecord], None] | None = None) -> list[EpisodeRecord]:
+    records = []
+    for i, seed in enumerate(seeds):
+        rec = run_episode(env, controller, seed, i, options)
+        records.append(rec)
+        if on_episode is not None:
+            on_episode(rec)
+    return records
+
+
+# ---------------------------------------------------------------------------- metrics
+
+
+def wilson_ci(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate (sensible at 0 and 1, unlike the normal one)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (float(centre - half), float(centre + half))
+
+
+def mean_ci(values: np.ndarray, z: float = 1.96) -> tuple[float, float]:
+    values = values[np.isfinite(values)]
+    if values.size < 2:
+        m = float(values.mean()) if values.size else float("nan")
+        return (m, m)
+    half = z * values.std(ddof=1) / np.sqrt(values.size)
+    return (float(values.mean() - half), float(values.mean() + half))
+
+
+def summarize(records: list[EpisodeRecord], *, seed: int, scenario_sha256: str,
+              controller: str) -> dict:
+    """The summary.json figures, each rate and mean with its 95 % interval."""
+    n = len(records)
+    col = {f.name: np.array([getattr(r, f.name) for r in records], dtype=float)
+           for f in fields(EpisodeRecord)}
+    out: dict = {"episodes": n, "controller": controller}
+    for key, name in (("success", "success_rate"), ("collision", "collision_rate"),
+                      ("timeout", "timeout_rate")):
+        k = int(col[key].sum())
+        out[name] = k / n if n else float("nan")
+        out[f"{name}_ci95"] = wilson_ci(k, n)
+    for key, name in (("length_steps", "mean_length_steps"),
+                      ("time_to_arrival_s", "mean_time_to_arrival_s"),
+                      ("min_distance_m", "mean_min_distance_m"),
+                      ("episode_return", "mean_return"),
+                      ("mean_gamma", "mean_gamma")):
+        v = col[key][np.isfinite(col[key])]
+        out[name] = float(v.mean()) if v.size else float("nan")
+        out[f"{name}_ci95"] = mean_ci(col[key])
+    solves = col["qp_solves"].sum()
+    out["qp_infeasible_rate"] = float(col["qp_infeasible"].sum() / solves) if solves else 0.0
+    out["fallback_rate"] = float(col["fallbacks"].sum() / solves) if solves else 0.0
+    weights = col["length_steps"]
+    out["mean_intervention_norm"] = (
+        float((col["mean_intervention"] * weights).sum() / weights.sum()) if n else float("nan")
+    )
+    out["seed"] = seed
+    out["scenario_sha256"] = scenario_sha256
+    return out
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_results(out: Path, records: list[EpisodeRecord], summary: dict) -> None:
+    """OUT/episodes.csv (one row per episode) and OUT/summary.json, each written atomically."""
+    out.mkdir(parents=True, exist_ok=True)
+    names = [f.name for f in fields(EpisodeRecord)]
+    lines = [",".join(names)]
+    for r in records:
+        row = asdict(r)
+        lines.append(",".join(_fmt(row[k]) for k in names))
+    _atomic_write(out / "episodes.csv", "\n".join(lines) + "\n")
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return str(int(v))
+    if isinstance(v, float):
+        return repr(round(v, 9))
+    return str(v)
+
+
+def read_episodes(path: Path) -> list[dict]:
+    with open(path) as fh:
+        return list(csv.DictReader(fh))

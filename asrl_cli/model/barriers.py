@@ -1,0 +1,130 @@
+"""Barrier functions: DSL expressions -> casadi functions of (ego, other, params).
+
+For the safety QP each barrier is needed in one form: its value now, its value one step ahead
+under a candidate input, and the gradient of the latter in u. The prediction uses the filter's
+model of the ego and a declared model of the neighbour (zero input, or static), so the
+constraint  h(x+) - h(x) >= -gamma h(x)  is the paper's discrete CBF condition (eq. 3/4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from asrl_cli.model.context import CompileContext
+from asrl_cli.model.dynamics import CompiledModel
+from asrl_cli.scenario.expressions import Namespace
+from asrl_cli.scenario.schema import Barrier
+
+
+@dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
+class CompiledBarrier:
+    """One barrier, compiled for an ego model and a neighbour model."""
+
+    name: str
+    group: str
+    pairwise: bool
+    param_names: list[str]
+    param_defaults: np.ndarray
+    h_text: str
+    h_symbolic: ca.SX  # in terms of the symbols of value_fn, for `asrl compile`
+    value_fn: ca.Function  # (x_ego, x_other, theta_b) -> h
+    row_fn: ca.Function  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
+    affine_in_u: bool  # h(f(x, u)) affine in u: the linearised row is exact
+
+    def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
+        theta = self.param_defaults.copy()
+        for key, value in (overrides or {}).items():
+            if key not in self.param_names:
+                raise ValueError(
+                    f"barrier '{self.name}' has no parameter '{key}' "
+                    f"(known: {', '.join(self.param_names)})"
+                )
+            theta[self.param_names.index(key)] = value
+        return theta
+
+    @cache
+    def _mapped(self, which: str, n: int) -> ca.Function:
+        return getattr(self, which).map(n)
+
+    def rows_batch(self, x_ego, u_nom, x_other, theta_b, theta_ego, theta_other):
+        """Evaluate n (ego, other) pairs at once; arrays are (n, dim). Returns h (n,),
+        h_next at u_nom (n,), gradient (n, nu)."""
+        n = x_ego.shape[0]
+        fn = self._mapped("row_fn", n)
+        h, hn, g = fn(x_ego.T, u_nom.T, x_other.T, theta_b.T, theta_ego.T, theta_other.T)
+        # Non-differentiable points (norm at 0) give 0/0 in casadi: use the zero subgradient.
+        grad = np.nan_to_num(np.asarray(g).reshape(-1, n).T)
+        return np.asarray(h).ravel(), np.asarray(hn).ravel(), grad
+
+    def values_batch(self, x_ego, x_other, theta_b) -> np.ndarray:
+        fn = self._mapped("value_fn", x_ego.shape[0])
+        return np.asarray(fn(x_ego.T, x_other.T, theta_b.T)).ravel()
+
+
+def agent_namespace(model: CompiledModel, x: ca.SX) -> dict[str, ca.SX]:
+    """State vectors of an agent by name, for `ego.p` style access."""
+    return model.state.split(x)
+
+
+def compile_barrier(
+    spec: Barrier,
+    ego_model: CompiledModel,
+    other_model: CompiledModel,
+    other_prediction: str,
+    ctx: CompileContext,
+    path: tuple,
+) -> CompiledBarrier | None:
+    """Compile h and its one-step-ahead row for the safety QP."""
+    x_e = ca.SX.sym("ego", ego_model.nx)
+    x_o = ca.SX.sym("other", other_model.nx)
+    u = ca.SX.sym("u", ego_model.nu)
+    names = list(spec.params)
+    theta_b = ca.SX.sym("params", len(names))
+    theta_e = ca.SX.sym("ego_params", len(ego_model.param_names))
+    theta_o = ca.SX.sym("other_params", len(other_model.param_names))
+
+    def h_of(xe: ca.SX, xo: ca.SX) -> ca.SX | None:
+        objects = {"ego": agent_namespace(ego_model, xe)}
+        if spec.for_each == "other":
+            objects["other"] = agent_namespace(other_model, xo)
+        ns = Namespace(values={n: theta_b[i] for i, n in enumerate(names)}, objects=objects)
+        ns = ctx.where((*path, "where"), dict(spec.where), ns)
+        if ns is None:
+            return None
+        h = ctx.expr((*path, "h"), spec.h, ns)
+        if h is not None and h.shape != (1, 1):
+            ctx.error((*path, "h"), f"a barrier must be a scalar, got a vector of {h.shape[0]}")
+            return None
+        return h
+
+    n_before = len(ctx.problems)
+    h = h_of(x_e, x_o)
+    if h is None or len(ctx.problems) > n_before:
+        return None
+    x_e_next = ego_model.step_fn(x_e, u, theta_e)
+    if other_prediction == "static":
+        x_o_next = x_o
+    else:
+        x_o_next = other_model.step_fn(x_o, ca.DM.zeros(other_model.nu), theta_o)
+    h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
+    grad = ca.jacobian(h_next, u)
+    value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
+    row_fn = ca.Function(
+        "row", [x_e, u, x_o, theta_b, theta_e, theta_o], [h, h_next, grad.T]
+    )
+    return CompiledBarrier(
+        name=spec.name,
+        group=spec.gamma,
+        pairwise=spec.for_each == "other",
+        param_names=names,
+        param_defaults=np.array([spec.params[n] for n in names], dtype=float),
+        h_text=str(spec.h),
+        h_symbolic=h,
+        value_fn=value_fn,
+        row_fn=row_fn,
+        affine_in_u=not ca.depends_on(grad, u),
+    )

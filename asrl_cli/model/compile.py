@@ -1,0 +1,223 @@
+"""Scenario -> CompiledScenario: every symbolic object built once, checked, with positions.
+
+The compiled scenario is what the simulator, the safety filter, the nominal controllers and
+the evaluator share: the barrier the QP enforces is the object the evaluator reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
+from asrl_cli.model.context import CompileContext
+from asrl_cli.model.dynamics import CompiledModel, compile_model, resolve_dynamics
+from asrl_cli.scenario.expressions import Namespace
+from asrl_cli.scenario.registry import LoadedScenario
+from asrl_cli.scenario.schema import Agent, Choice, Normal, Sampled, Uniform, UniformInt
+
+
+def sample(value: Sampled, rng: np.random.Generator) -> float:
+    """Draw one value of a number-or-distribution field."""
+    if isinstance(value, Choice):
+        return float(value.choice[rng.integers(len(value.choice))])
+    if isinstance(value, Uniform):
+        return float(rng.uniform(*value.uniform))
+    if isinstance(value, UniformInt):
+        return float(rng.integers(value.uniform_int[0], value.uniform_int[1] + 1))
+    if isinstance(value, Normal):
+        x = float(rng.normal(value.normal.mean, value.normal.std))
+        return float(np.clip(x, *value.clip)) if value.clip else x
+    return float(value)
+
+
+def max_of(value: Sampled) -> float:
+    """Largest value a field can take (for sizing buffers)."""
+    if isinstance(value, Choice):
+        return max(value.choice)
+    if isinstance(value, Uniform):
+        return value.uniform[1]
+    if isinstance(value, UniformInt):
+        return value.uniform_int[1]
+    if isinstance(value, Normal):
+        return value.clip[1] if value.clip else np.inf
+    return float(value)
+
+
+@dataclass
+class AgentSafetyPlan:
+    """The barriers one kind of agent enforces, with how to draw their params."""
+
+    barriers: list[CompiledBarrier]
+    params: dict[str, Sampled]
+    active_if: ca.Function | None  # (barrier params of the first barrier) -> 1/0
+    gamma: float | None
+    filter_params: dict[str, float] = field(default_factory=dict)
+
+    def draw(self, barrier: CompiledBarrier, rng: np.random.Generator) -> np.ndarray:
+        own = {k: sample(v, rng) for k, v in self.params.items() if k in barrier.param_names}
+        return barrier.params(own)
+
+
+@dataclass
+class CompiledScenario:
+    loaded: LoadedScenario
+    model: CompiledModel  # all robots share it; params differ per agent
+    ego_plan: AgentSafetyPlan
+    others_plan: AgentSafetyPlan
+    gamma_groups: list[str]
+    max_agents: int
+    fallback_fn: ca.Function | None  # ego state -> input, for infeasible.policy 'brake'
+
+    @property
+    def spec(self):
+        return self.loaded.spec
+
+    @property
+    def name(self) -> str:
+        return self.loaded.spec.name
+
+
+def compile_scenario(loaded: LoadedScenario) -> CompiledScenario:
+    """Build models, barriers and checks; all problems are raised together as ScenarioError."""
+    spec = loaded.spec
+    ctx = CompileContext(loaded.doc.marks)
+    base_dir = loaded.path.parent
+    world = spec.world
+    models: dict[str, CompiledModel] = {}
+
+    def model_for(agent: Agent, role: str) -> CompiledModel | None:
+        key = agent.dynamics
+        if key in models:
+            return models[key]
+        if key in spec.dynamics:
+            ref, path = spec.dynamics[key], ("dynamics", key)
+        else:
+            from asrl_cli.scenario.schema import DynamicsRef
+
+            ref, path = DynamicsRef(model=key), ("agents", role, "dynamics")
+        resolved = resolve_dynamics(ref, ctx, path, base_dir)
+        if resolved is None:
+            return None
+        model_spec, overrides = resolved
+        compiled = compile_model(model_spec, world.dt_s, ctx, path)
+        if compiled is not None and overrides:
+            ok = ctx.guard((*path, "params"), lambda: compiled.params(overrides))
+            if ok is not None:
+                compiled.param_defaults = ok
+        models[key] = compiled
+        return compiled
+
+    ego_model = model_for(spec.agents.ego, "ego")
+    other_model = model_for(spec.agents.others, "others")
+    if ego_model is None or other_model is None:
+        ctx.raise_if_any()
+    if spec.agents.ego.dynamics != spec.agents.others.dynamics:
+        ctx.error(("agents", "others", "dynamics"),
+                  "the navigation world needs one dynamics model for all robots "
+                  f"(ego uses '{spec.agents.ego.dynamics}'); params may differ per agent")
+    _check_navigation_model(ego_model, ctx)
+    for role in ("ego", "others"):
+        agent = getattr(spec.agents, role)
+        ctx.guard(("agents", role, "params"),
+                  lambda a=agent: ego_model.params({k: 0.0 for k in a.params}))
+        ctx.guard(("agents", role, "safety", "filter_model"),
+                  lambda a=agent: ego_model.params(a.safety.filter_model))
+        weights = agent.nominal.state_weights
+        if len(weights) != ego_model.nx:
+            ctx.error(("agents", role, "nominal", "state_weights"),
+                      f"needs {ego_model.nx} values (one per state), got {len(weights)}")
+
+    barriers: dict[str, CompiledBarrier] = {}
+    by_name = {b.name: (i, b) for i, b in enumerate(spec.safety.barriers)}
+    for i, b in enumerate(spec.safety.barriers):
+        compiled = compile_barrier(b, ego_model, other_model, spec.safety.other_prediction, ctx,
+                                   ("safety", "barriers", i))
+        if compiled is not None:
+            barriers[b.name] = compiled
+
+    plans = {role: _plan(getattr(spec.agents, role), role, barriers, by_name, ctx)
+             for role in ("ego", "others")}
+    if plans["others"].barriers and plans["others"].gamma is None:
+        ctx.error(("agents", "others", "safety"), "others enforce barriers: set their `gamma`")
+    groups = list(dict.fromkeys(b.group for b in plans["ego"].barriers))
+    if not groups:
+        ctx.error(("agents", "ego", "safety", "barriers"), "the ego enforces no barrier")
+    n_agents = world.n_agents
+    largest = int(n_agents if isinstance(n_agents, int) else n_agents.uniform_int[1])
+    max_agents = world.max_agents or largest
+    if largest > max_agents:
+        ctx.error(("world", "max_agents"), f"is {max_agents}, below n_agents up to {largest}")
+    fallback = _fallback(spec, ego_model, ctx)
+    ctx.raise_if_any()
+    return CompiledScenario(
+        loaded=loaded, model=ego_model, ego_plan=plans["ego"], others_plan=plans["others"],
+        gamma_groups=groups, max_agents=max_agents, fallback_fn=fallback,
+    )
+
+
+def _check_navigation_model(model: CompiledModel | None, ctx: CompileContext) -> None:
+    if model is None:
+        return
+    if model.state.sizes.get("p") != 2:
+        ctx.error(("dynamics",), "navigation robots need a planar position state 'p' of size 2")
+
+
+def _plan(agent: Agent, role: str, barriers, by_name, ctx: CompileContext) -> AgentSafetyPlan:
+    path = ("agents", role, "safety")
+    chosen = []
+    for j, name in enumerate(agent.safety.barriers):
+        if name not in by_name:
+            known = ", ".join(by_name)
+            ctx.error((*path, "barriers", j), f"unknown barrier '{name}' (known: {known})")
+        elif name in barriers:
+            chosen.append(barriers[name])
+    known_params = {p for b in chosen for p in b.param_names}
+    for key in agent.safety.params:
+        if key not in known_params:
+            ctx.error((*path, "params", key),
+                      f"no barrier of this agent has a parameter '{key}' "
+                      f"(known: {', '.join(sorted(known_params)) or 'none'})")
+    active = None
+    if agent.safety.active_if is not None and chosen:
+        b = chosen[0]
+        sym = ca.SX.sym("params", len(b.param_names))
+        ns = Namespace(values={n: sym[i] for i, n in enumerate(b.param_names)})
+        cond = ctx.expr((*path, "active_if"), agent.safety.active_if, ns, condition=True)
+        if cond is not None:
+            active = ca.Function("active_if", [sym], [cond])
+    return AgentSafetyPlan(
+        barriers=chosen, params=dict(agent.safety.params), active_if=active,
+        gamma=agent.safety.gamma, filter_params=dict(agent.safety.filter_model),
+    )
+
+
+def _fallback(spec, model: CompiledModel, ctx: CompileContext) -> ca.Function | None:
+    """The brake input of `infeasible.fallback`, as a function of the ego state."""
+    exprs = spec.safety.infeasible.fallback
+    x = ca.SX.sym("x", model.nx)
+    theta = ca.SX.sym("theta", len(model.param_names))
+    ns = Namespace(values={**model.state.split(x),
+                           **{n: theta[i] for i, n in enumerate(model.param_names)}})
+    parts = []
+    for name, size in model.input.sizes.items():
+        path = ("safety", "infeasible", "fallback", name)
+        if name not in exprs:
+            parts.append(ca.SX.zeros(size))
+            continue
+        e = ctx.expr(path, exprs[name], ns)
+        if e is not None and e.shape == (1, 1):
+            e = ca.repmat(e, size, 1)
+        if e is None or e.shape != (size, 1):
+            if e is not None:
+                ctx.error(path, f"has size {e.shape[0]}, input '{name}' has size {size}")
+            parts.append(ca.SX.zeros(size))
+            continue
+        parts.append(e)
+    for name in exprs:
+        if name not in model.input.sizes:
+            ctx.error(("safety", "infeasible", "fallback", name),
+                      f"'{name}' is not an input (inputs: {', '.join(model.input.sizes)})")
+    return ca.Function("fallback", [x, theta], [ca.vertcat(*parts)])

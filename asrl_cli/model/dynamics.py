@@ -1,0 +1,219 @@
+"""Dynamics models: DSL text -> one casadi model shared by simulator, filter and controllers.
+
+A model is compiled once to casadi `Function`s: the discrete step x+ = F(x, u, theta) and its
+linearisation. Parameters theta are symbolic inputs, so one compiled model serves every agent
+(each with its own sampled parameters) and the filter's deliberately different model alike.
+Batched evaluation over agents goes through `Function.map`, cached per batch size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from asrl_cli.model.context import CompileContext
+from asrl_cli.scenario.expressions import Namespace
+from asrl_cli.scenario.loader import load_document, validate
+from asrl_cli.scenario.schema import DynamicsModel, DynamicsRef
+
+LIBRARY = Path(__file__).parent / "library"
+BUILTIN_MODELS = sorted(p.stem for p in LIBRARY.glob("*.yaml"))
+
+
+@dataclass
+class Layout:
+    """Named vectors packed into one flat vector, e.g. {p: 2, v: 2} -> p = x[0:2], v = x[2:4]."""
+
+    sizes: dict[str, int]
+
+    @property
+    def dim(self) -> int:
+        return sum(self.sizes.values())
+
+    def slices(self) -> dict[str, slice]:
+        out, start = {}, 0
+        for name, size in self.sizes.items():
+            out[name] = slice(start, start + size)
+            start += size
+        return out
+
+    def split(self, flat: ca.SX) -> dict[str, ca.SX]:
+        return {name: flat[sl] for name, sl in self.slices().items()}
+
+
+@dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
+class CompiledModel:
+    """A discrete-time model x+ = F(x, u, theta) with bounds that may depend on theta."""
+
+    name: str
+    state: Layout
+    input: Layout
+    param_names: list[str]
+    param_defaults: np.ndarray
+    dt_s: float
+    integrator: str
+    step_fn: ca.Function  # (x, u, theta) -> x+
+    linearize_fn: ca.Function  # (x, u, theta) -> (x+, A, B)
+    bounds_fn: ca.Function  # theta -> (x_lo, x_hi, u_lo, u_hi)
+    ode_text: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def nx(self) -> int:
+        return self.state.dim
+
+    @property
+    def nu(self) -> int:
+        return self.input.dim
+
+    def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
+        """Parameter vector with overrides applied (unknown names are a ValueError)."""
+        theta = self.param_defaults.copy()
+        for key, value in (overrides or {}).items():
+            if key not in self.param_names:
+                raise ValueError(
+                    f"unknown parameter '{key}' of model {self.name} (known: {', '.join(self.param_names)})"
+                )
+            theta[self.param_names.index(key)] = value
+        return theta
+
+    @cache
+    def _mapped(self, which: str, n: int) -> ca.Function:
+        return getattr(self, which).map(n)
+
+    def step_batch(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Step n agents at once: x (n, nx), u (n, nu), theta (n, np) -> (n, nx)."""
+        fn = self._mapped("step_fn", x.shape[0])
+        return np.asarray(fn(x.T, u.T, theta.T)).T
+
+    def linearize_batch(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray):
+        """x+ (n, nx), A (n, nx, nx), B (n, nx, nu) for n agents at once."""
+        n = x.shape[0]
+        fn = self._mapped("linearize_fn", n)
+        xn, a, b = fn(x.T, u.T, theta.T)
+        a = np.asarray(a).reshape(self.nx, n, self.nx).transpose(1, 0, 2)
+        b = np.asarray(b).reshape(self.nx, n, self.nu).transpose(1, 0, 2)
+        # norm(v) has no derivative at v = 0 (casadi gives 0/0); zero is a valid subgradient.
+        return np.asarray(xn).T, np.nan_to_num(a), np.nan_to_num(b)
+
+    def bounds(self, theta: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(x_lo, x_hi, u_lo, u_hi) for one parameter vector."""
+        return tuple(np.asarray(v).ravel() for v in self.bounds_fn(theta))
+
+
+def resolve_dynamics(
+    ref: DynamicsRef | DynamicsModel, ctx: CompileContext, path: tuple, base_dir: Path | None
+) -> tuple[DynamicsModel, dict[str, float]] | None:
+    """A DynamicsRef names a built-in model or a model file; returns the model and overrides."""
+    if isinstance(ref, DynamicsModel):
+        return ref, {}
+    if ref.model in BUILTIN_MODELS:
+        file = LIBRARY / f"{ref.model}.yaml"
+    else:
+        file = (base_dir or Path.cwd()) / ref.model
+        if not file.is_file():
+            ctx.error(
+                (*path, "model"),
+                f"unknown model '{ref.model}' (built-in: {', '.join(BUILTIN_MODELS)}; "
+                "or a path to a model file)",
+            )
+            return None
+    doc = load_document(file)
+    return validate(doc, DynamicsModel), dict(ref.params)
+
+
+def compile_model(
+    spec: DynamicsModel, dt_s: float, ctx: CompileContext, path: tuple = ()
+) -> CompiledModel | None:
+    """Compile the ODE, integrator, linearisation and bounds of one model."""
+    state, inputs = Layout(dict(spec.state)), Layout(dict(spec.input))
+    clash = set(state.sizes) & set(inputs.sizes) | (set(state.sizes) | set(inputs.sizes)) & set(spec.params)
+    if clash:
+        ctx.error(path, f"names used twice among state, input and params: {', '.join(sorted(clash))}")
+        return None
+    x = ca.SX.sym("x", state.dim)
+    u = ca.SX.sym("u", inputs.dim)
+    names = list(spec.params)
+    theta = ca.SX.sym("theta", len(names))
+    values = {**state.split(x), **inputs.split(u), **{n: theta[i] for i, n in enumerate(names)}}
+    ns = Namespace(values=values)
+
+    missing = [k for k in state.sizes if k not in spec.ode]
+    extra = [k for k in spec.ode if k not in state.sizes]
+    for k in missing:
+        ctx.error((*path, "ode"), f"no equation for state '{k}'")
+    for k in extra:
+        ctx.error((*path, "ode", k), f"'{k}' is not a state (states: {', '.join(state.sizes)})")
+    parts = []
+    for name, size in state.sizes.items():
+        if name not in spec.ode:
+            continue
+        rhs = ctx.expr((*path, "ode", name), spec.ode[name], ns)
+        if rhs is None:
+            continue
+        if rhs.shape == (1, 1) and size > 1:
+            rhs = ca.repmat(rhs, size, 1)
+        if rhs.shape != (size, 1):
+            ctx.error((*path, "ode", name), f"has size {rhs.shape[0]}, state '{name}' has size {size}")
+            continue
+        parts.append(rhs)
+    bound_exprs = _bounds(spec, state, inputs, ns, ca.vertcat(x, u), ctx, path)
+    if ctx.problems or len(parts) != len(state.sizes):
+        return None
+
+    f = ca.Function("f", [x, u, theta], [ca.vertcat(*parts)])
+    x_next = _integrate(f, x, u, theta, dt_s, spec.integrator)
+    step = ca.Function("step", [x, u, theta], [x_next], ["x", "u", "theta"], ["x_next"])
+    lin = ca.Function(
+        "linearize",
+        [x, u, theta],
+        [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
+    )
+    bounds = ca.Function("bounds", [theta], list(bound_exprs))
+    return CompiledModel(
+        name=spec.name or "model",
+        state=state,
+        input=inputs,
+        param_names=names,
+        param_defaults=np.array([spec.params[n] for n in names], dtype=float),
+        dt_s=dt_s,
+        integrator=spec.integrator,
+        step_fn=step,
+        linearize_fn=lin,
+        bounds_fn=bounds,
+        ode_text={k: str(v) for k, v in spec.ode.items()},
+    )
+
+
+def _integrate(f: ca.Function, x, u, theta, dt: float, method: str) -> ca.SX:
+    if method == "euler":
+        return x + dt * f(x, u, theta)
+    k1 = f(x, u, theta)
+    k2 = f(x + dt / 2 * k1, u, theta)
+    k3 = f(x + dt / 2 * k2, u, theta)
+    k4 = f(x + dt * k3, u, theta)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _bounds(spec, state: Layout, inputs: Layout, ns, xu: ca.SX, ctx: CompileContext, path):
+    """Bound vectors (x_lo, x_hi, u_lo, u_hi) as casadi expressions of theta; +-inf if unset."""
+    for k in spec.bounds:
+        if k not in state.sizes and k not in inputs.sizes:
+            ctx.error((*path, "bounds", k), f"'{k}' is neither a state nor an input")
+    out = []
+    for layout in (state, inputs):
+        lo, hi = [], []
+        for name, size in layout.sizes.items():
+            pair = spec.bounds.get(name, (-np.inf, np.inf))
+            for i, dest in enumerate((lo, hi)):
+                value = ctx.expr((*path, "bounds", name, i), pair[i], ns)
+                if value is None:
+                    value = ca.SX(0)
+                elif ca.depends_on(value, xu):
+                    ctx.error((*path, "bounds", name, i), "bounds may use params only")
+                dest.append(ca.repmat(value, size, 1) if value.shape == (1, 1) else value)
+        out += [ca.vertcat(*lo), ca.vertcat(*hi)]
+    return out

@@ -1,0 +1,331 @@
+"""Policy files, resume checkpoints and atomic writes.
+
+Policy file (``last.pt``, ``best.pt``; what ``LoadedPolicy.load`` reads) -- a ``torch.save``\\ d
+dict of tensors and plain Python types only::
+
+    {
+      "format": "asrl-policy", "format_version": 1,
+      "state_dict":     {name: Tensor}          # ActorCritic weights (actor heads and critics)
+      "obs_normalizer": {"mean": f64 Tensor (obs_dim,), "var": f64 Tensor (obs_dim,),
+                         "count": f64 Tensor (), "clip": float, "eps": float},
+      "card": {
+        "config": TrainConfig.to_dict(),
+        "scenario": {"text": str, "sha256": str},
+        "observation_space": space description (frame-stacked, what the network sees),
+        "frame_observation_space": space description (one frame, what the env returns),
+        "action_space": space description, "action_heads": {"action": n_a, "gamma": n_g},
+        "versions": {"python", "torch", "numpy", "gymnasium", "asrl"},
+        "seed": int, "update": int, "steps": int, "created_utc": str,
+        "eval": last evaluation metrics (dict) or None,
+      },
+    }
+
+A space description is ``{"type": "Box", "shape": [...], "dtype": str, "low": [...],
+"high": [...]}``.
+
+Resume checkpoint (``resume.pt``): ``{"format": "asrl-resume", "format_version": 1, "config",
+"update", "global_step", "wall_s", "model", "optimizer", "pid", "obs_normalizer",
+"reward_scaler", "rng": {"python", "numpy", "torch"}, "best", "last_eval", "scenario"}`` --
+again tensors and plain types only.
+
+Both are read with ``torch.load(path, weights_only=True)``: a file that needs anything else to
+unpickle (a crafted pickle with ``__reduce__``, a pickled module object, a numpy array) is
+refused with ``PolicyFileError`` before any of its code can run. All writes go to
+``<path>.tmp`` in the same directory, are flushed and fsynced, then ``os.replace``\\ d over the
+target, so a kill at any moment leaves the previous complete file in place.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import os
+import platform
+import random
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+POLICY_FORMAT = "asrl-policy"
+RESUME_FORMAT = "asrl-resume"
+FORMAT_VERSION = 1
+
+
+class PolicyFileError(Exception):
+    """A policy or resume file is missing, unreadable, unsafe, or not in the asrl format."""
+
+
+# --- atomic writes ---
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Write a file atomically: ``write(f)`` into ``<path>.tmp``, fsync, ``os.replace``.
+
+    :param path: target file.
+    :param write: writes the content to the open binary file.
+    :return: the target path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+    return path
+
+
+def atomic_torch_save(obj: Any, path: str | Path) -> Path:
+    """``torch.save`` through ``atomic_write``."""
+    return atomic_write(path, lambda f: torch.save(obj, f))
+
+
+def atomic_write_text(text: str, path: str | Path) -> Path:
+    """UTF-8 text through ``atomic_write``."""
+    return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+# --- descriptions for the card ---
+def describe_space(space: gym.Space) -> dict[str, Any]:
+    """Plain-type description of a Box space (type, shape, dtype, low, high)."""
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(f"asrl policies need Box spaces, got {space}")
+    return {
+        "type": "Box",
+        "shape": [int(s) for s in space.shape],
+        "dtype": str(space.dtype),
+        "low": [float(x) for x in np.asarray(space.low, dtype=np.float64).reshape(-1)],
+        "high": [float(x) for x in np.asarray(space.high, dtype=np.float64).reshape(-1)],
+    }
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of python, torch, numpy, gymnasium and asrl (``"unknown"`` if not installed)."""
+    try:
+        from importlib.metadata import version
+
+        asrl_version = version("asrl")
+    except Exception:  # not installed as a distribution (e.g. run from a checkout)
+        asrl_version = "unknown"
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "gymnasium": gym.__version__,
+        "asrl": asrl_version,
+    }
+
+
+def scenario_record(text: str) -> dict[str, str]:
+    """``{"text", "sha256"}`` of the scenario source (sha256 of its UTF-8 bytes)."""
+    return {"text": text, "sha256": hashlib.sha256(text.encode("utf-8")).hexdigest()}
+
+
+def make_card(
+    *,
+    config: dict[str, Any],
+    scenario_text: str,
+    observation_space: gym.Space,
+    frame_observation_space: gym.Space,
+    action_space: gym.Space,
+    action_heads: dict[str, int],
+    seed: int,
+    update: int,
+    steps: int,
+    eval_metrics: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """The training card stored in every policy file (see the module docstring).
+
+    :param config: ``TrainConfig.to_dict()``.
+    :param scenario_text: scenario source given by the caller (may be empty).
+    :param observation_space: frame-stacked observation space (network input).
+    :param frame_observation_space: the env's own (single-frame) observation space.
+    :param action_space: the env's action space.
+    :param action_heads: ordered head sizes.
+    :param seed: run seed.
+    :param update: completed updates.
+    :param steps: env steps so far (all envs).
+    :param eval_metrics: metrics of the evaluation this file relates to, or None.
+    """
+    return {
+        "config": dict(config),
+        "scenario": scenario_record(scenario_text),
+        "observation_space": describe_space(observation_space),
+        "frame_observation_space": describe_space(frame_observation_space),
+        "action_space": describe_space(action_space),
+        "action_heads": {str(k): int(v) for k, v in action_heads.items()},
+        "versions": software_versions(),
+        "seed": int(seed),
+        "update": int(update),
+        "steps": int(steps),
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "eval": None if eval_metrics is None else dict(eval_metrics),
+    }
+
+
+# --- policy files ---
+def save_policy(
+    path: str | Path,
+    state_dict: dict[str, torch.Tensor],
+    obs_normalizer: dict[str, Any],
+    card: dict[str, Any],
+) -> Path:
+    """Write a policy file atomically.
+
+    :param path: target ``.pt`` path.
+    :param state_dict: ``ActorCritic.state_dict()``.
+    :param obs_normalizer: ``ObsNormalizer.state_dict()``.
+    :param card: ``make_card(...)``.
+    """
+    payload = {
+        "format": POLICY_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()},
+        "obs_normalizer": obs_normalizer,
+        "card": card,
+    }
+    return atomic_torch_save(payload, path)
+
+
+def safe_torch_load(path: str | Path, what: str = "policy file") -> Any:
+    """``torch.load(path, weights_only=True)`` with every failure turned into
+    ``PolicyFileError``; nothing in the file can execute code.
+
+    :param path: file to read.
+    :param what: noun for error messages.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"{what} {path} does not exist")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # UnpicklingError, RuntimeError (bad zip), EOFError, ...
+        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise PolicyFileError(
+            f"refusing to load {what} {path}: it is not a plain tensors-and-Python-types "
+            f"file readable with torch.load(weights_only=True) ({type(err).__name__}: "
+            f"{first_line}). Only load files written by asrl from sources you trust."
+        ) from None
+
+
+def _require(condition: bool, path: Path, message: str) -> None:
+    if not condition:
+        raise PolicyFileError(f"{path} is not a valid asrl policy file: {message}")
+
+
+def load_policy_file(path: str | Path) -> dict[str, Any]:
+    """Read and validate a policy file (see the module docstring for the layout).
+
+    :param path: ``.pt`` policy file.
+    :raises PolicyFileError: unsafe, unreadable or malformed file.
+    """
+    path = Path(path)
+    data = safe_torch_load(path, "policy file")
+    _require(isinstance(data, dict), path, f"top level is {type(data).__name__}, not dict")
+    if data.get("format") == RESUME_FORMAT:
+        raise PolicyFileError(
+            f"{path} is a resume checkpoint, not a policy; load last.pt or best.pt instead"
+        )
+    _require(data.get("format") == POLICY_FORMAT, path, f"format is {data.get('format')!r}")
+    version = data.get("format_version")
+    _require(
+        isinstance(version, int) and version <= FORMAT_VERSION,
+        path,
+        f"format_version {version!r} is not supported by this asrl (<= {FORMAT_VERSION})",
+    )
+    sd = data.get("state_dict")
+    _require(
+        isinstance(sd, dict) and all(isinstance(v, torch.Tensor) for v in sd.values()),
+        path,
+        "state_dict must map names to tensors",
+    )
+    norm = data.get("obs_normalizer")
+    _require(
+        isinstance(norm, dict)
+        and all(isinstance(norm.get(k), torch.Tensor) for k in ("mean", "var", "count")),
+        path,
+        "obs_normalizer must hold mean/var/count tensors",
+    )
+    card = data.get("card")
+    _require(isinstance(card, dict), path, "missing card")
+    for key in ("config", "observation_space", "action_space", "action_heads"):
+        _require(key in card, path, f"card has no {key!r}")
+    return data
+
+
+# --- resume checkpoints ---
+def save_resume(path: str | Path, payload: dict[str, Any]) -> Path:
+    """Write ``resume.pt`` atomically (``payload`` without the format keys)."""
+    return atomic_torch_save(
+        {"format": RESUME_FORMAT, "format_version": FORMAT_VERSION, **payload}, path
+    )
+
+
+def load_resume(path: str | Path) -> dict[str, Any]:
+    """Read and check a resume checkpoint.
+
+    :raises PolicyFileError: unsafe, unreadable or not a resume checkpoint.
+    """
+    path = Path(path)
+    data = safe_torch_load(path, "resume checkpoint")
+    if not isinstance(data, dict) or data.get("format") != RESUME_FORMAT:
+        raise PolicyFileError(f"{path} is not an asrl resume checkpoint")
+    if not isinstance(data.get("format_version"), int) or data["format_version"] > FORMAT_VERSION:
+        raise PolicyFileError(f"{path}: unsupported resume format {data.get('format_version')!r}")
+    return data
+
+
+# --- RNG states as tensors / plain types ---
+def capture_rng_state() -> dict[str, Any]:
+    """States of python ``random``, numpy's global RNG and torch's CPU RNG."""
+    py_version, py_state, py_gauss = random.getstate()
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state(legacy=True)
+    return {
+        "python": {
+            "version": int(py_version),
+            "state": torch.tensor(py_state, dtype=torch.int64),
+            "gauss_next": py_gauss,
+        },
+        "numpy": {
+            "name": str(np_name),
+            "keys": torch.from_numpy(np.asarray(np_keys, dtype=np.int64)),
+            "pos": int(np_pos),
+            "has_gauss": int(np_has_gauss),
+            "cached_gaussian": float(np_gauss),
+        },
+        "torch": torch.get_rng_state(),
+    }
+
+
+def restore_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of ``capture_rng_state``."""
+    py = state["python"]
+    random.setstate((py["version"], tuple(int(x) for x in py["state"].tolist()), py["gauss_next"]))
+    npst = state["numpy"]
+    np.random.set_state(
+        (
+            npst["name"],
+            npst["keys"].numpy().astype(np.uint32),
+            npst["pos"],
+            npst["has_gauss"],
+            npst["cached_gaussian"],
+        )
+    )
+    torch.set_rng_state(state["torch"])

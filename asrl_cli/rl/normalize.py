@@ -1,0 +1,130 @@
+"""Running statistics for observation normalisation and (optional) reward scaling.
+
+The trainer owns both; no env wrapper normalises anything, so nothing can be normalised twice
+(the authors' racing runs scaled rewards once in the env and again in the trainer, reference
+notes 8.12). The observation statistics are frozen for evaluation and saved in every policy
+file; the reward scaler only shapes the learning signal (logged returns are always raw).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+
+class RunningMeanStd:
+    """Mean and variance of a stream of vectors, merged batch by batch (Chan et al. parallel
+    form of Welford's algorithm), in float64.
+
+    :param shape: shape of one sample.
+    :param epsilon: initial pseudo-count (keeps the first variance finite).
+    """
+
+    def __init__(self, shape: tuple[int, ...] = (), epsilon: float = 1e-4) -> None:
+        self.mean = np.zeros(shape, dtype=np.float64)
+        self.var = np.ones(shape, dtype=np.float64)
+        self.count = float(epsilon)
+
+    def update(self, batch: np.ndarray) -> None:
+        """Merge a batch of samples, shape (B, *shape)."""
+        batch = np.asarray(batch, dtype=np.float64)
+        b_count = batch.shape[0]
+        if b_count == 0:
+            return
+        b_mean = batch.mean(axis=0)
+        b_var = batch.var(axis=0)
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        self.mean = self.mean + delta * (b_count / total)
+        m2 = self.var * self.count + b_var * b_count + delta**2 * (self.count * b_count / total)
+        self.var = m2 / total
+        self.count = total
+
+    def state_dict(self) -> dict[str, Any]:
+        """Tensors only (float64), as stored in checkpoints."""
+        return {
+            "mean": torch.from_numpy(self.mean.copy()),
+            "var": torch.from_numpy(self.var.copy()),
+            "count": torch.tensor(self.count, dtype=torch.float64),
+        }
+
+    def load_state_dict(self, data: dict[str, Any]) -> None:
+        """Restore from ``state_dict`` output."""
+        mean = torch.as_tensor(data["mean"], dtype=torch.float64).numpy().copy()
+        var = torch.as_tensor(data["var"], dtype=torch.float64).numpy().copy()
+        if mean.shape != self.mean.shape or var.shape != self.var.shape:
+            raise ValueError(
+                f"normaliser shape mismatch: stored {mean.shape}, expected {self.mean.shape}"
+            )
+        self.mean, self.var = mean, var
+        self.count = float(torch.as_tensor(data["count"]).item())
+
+
+class ObsNormalizer:
+    """``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` with running statistics.
+
+    :param obs_dim: size of the (frame-stacked) observation vector.
+    :param clip: symmetric clip of the normalised observation.
+    :param eps: added to the variance.
+    """
+
+    def __init__(self, obs_dim: int, clip: float = 10.0, eps: float = 1e-8) -> None:
+        self.rms = RunningMeanStd((obs_dim,))
+        self.clip = float(clip)
+        self.eps = float(eps)
+
+    def __call__(self, obs: np.ndarray, update: bool = False) -> np.ndarray:
+        """Normalise a batch (B, obs_dim) to float32; ``update=True`` first merges it into the
+        statistics (training rollouts only; evaluation and inference keep them frozen)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if update:
+            self.rms.update(obs.reshape(-1, self.rms.mean.shape[0]))
+        out = (obs - self.rms.mean) / np.sqrt(self.rms.var + self.eps)
+        return np.clip(out, -self.clip, self.clip).astype(np.float32)
+
+    def state_dict(self) -> dict[str, Any]:
+        """``{"mean", "var", "count"}`` float64 tensors plus the clip/eps used."""
+        return {**self.rms.state_dict(), "clip": self.clip, "eps": self.eps}
+
+    def load_state_dict(self, data: dict[str, Any]) -> None:
+        """Restore from ``state_dict`` output."""
+        self.rms.load_state_dict(data)
+        self.clip = float(data.get("clip", self.clip))
+        self.eps = float(data.get("eps", self.eps))
+
+
+class RewardScaler:
+    """Divide rewards by the running std of the discounted return (per env, reset at episode
+    end), as in gymnasium's ``NormalizeReward``; used only if ``reward_scaling`` is on.
+
+    :param num_envs: number of parallel envs.
+    :param gamma: discount of the tracked return.
+    :param eps: added to the variance.
+    """
+
+    def __init__(self, num_envs: int, gamma: float, eps: float = 1e-8) -> None:
+        self.rms = RunningMeanStd(())
+        self.returns = np.zeros(num_envs, dtype=np.float64)
+        self.gamma = float(gamma)
+        self.eps = float(eps)
+
+    def __call__(self, rewards: np.ndarray, ended: np.ndarray) -> np.ndarray:
+        """Scale one step of rewards (N,); ``ended`` (N,) marks episodes that just ended."""
+        self.returns = self.returns * self.gamma + rewards
+        self.rms.update(self.returns)
+        scaled = rewards / np.sqrt(self.rms.var + self.eps)
+        self.returns[ended] = 0.0
+        return scaled
+
+    def state_dict(self) -> dict[str, Any]:
+        """Statistics and per-env discounted returns as float64 tensors."""
+        return {**self.rms.state_dict(), "returns": torch.from_numpy(self.returns.copy())}
+
+    def load_state_dict(self, data: dict[str, Any]) -> None:
+        """Restore from ``state_dict`` output (per-env returns restart at 0 if N changed)."""
+        self.rms.load_state_dict(data)
+        returns = torch.as_tensor(data["returns"], dtype=torch.float64).numpy()
+        if returns.shape == self.returns.shape:
+            self.returns = returns.copy()

@@ -1,0 +1,203 @@
+"""The CBF-QP safety filter: one osqp problem per compiled scenario, updated in place.
+
+    minimise    (u - u_nom)' W (u - u_nom) + rho * sum(s) [+ p * sum((g - g_nom)^2)  OD-CBF]
+    subject to  grad_r u + s_r >= (1 - gamma_r) h_r - (h_next_r(u_nom) - grad_r u_nom)   per row r
+                u_lo <= u <= u_hi,  s >= 0  [, gamma_lo <= g <= gamma_hi]
+
+Rows are the barrier constraints linearised in u at u_nom (exact when h(f(x, u)) is affine in
+u). The sparsity pattern is fixed at set-up for the largest neighbour count; unused rows are
+switched off by opening their bounds, so every step is an `update` + warm-started `solve`.
+With OD-CBF (Zeng et al. 2021) each gamma group gets a decision variable g, and the row becomes
+grad_r u + h_r g + s_r >= h_r - (h_next_r - grad_r u_nom): linear in (u, g) because h_r is known.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+SLACK_TOL = 1e-6
+
+
+class InfeasibleSafetyError(RuntimeError):
+    """Raised under `infeasible.policy: raise` when the barrier constraints cannot all hold."""
+
+
+@dataclass
+class FilterResult:
+    u: np.ndarray  # the input applied
+    u_qp: np.ndarray  # the QP solution (equal to u unless a fallback was used)
+    slack: np.ndarray  # per row, 0 where off
+    gamma: np.ndarray  # gamma used per group (the OD-CBF optimum for optimal_decay)
+    status: str
+    iterations: int
+    solve_us: float
+    infeasible: bool  # some slack was needed, or the solver failed
+    fallback: bool  # the fallback input was applied
+    h: np.ndarray  # barrier value per row (0 where off)
+    active: np.ndarray  # rows in use
+
+
+class SafetyFilter:
+    """A CBF-QP over `n_inputs` inputs with up to `n_rows` barrier rows in `row_group` groups."""
+
+    def __init__(
+        self,
+        n_inputs: int,
+        row_group: np.ndarray,
+        n_groups: int,
+        *,
+        mode: str,
+        gamma_range: tuple[float, float],
+        decay_penalty: float,
+        slack_penalty: float,
+        policy: str,
+        input_weights: np.ndarray | None = None,
+        eps_abs: float = 1e-5,
+        eps_rel: float = 1e-5,
+        max_iter: int = 4000,
+        rho: float = 1.0,
+        polish: bool = True,
+    ):
+        self.nu, self.nr, self.ng = n_inputs, len(row_group), n_groups
+        self.row_group = np.asarray(row_group, dtype=int)
+        self.mode, self.policy = mode, policy
+        self.gamma_range = gamma_range
+        self.decay_penalty, self.slack_penalty = decay_penalty, slack_penalty
+        self.w = np.ones(n_inputs) if input_weights is None else np.asarray(input_weights, float)
+        self.n_gvars = n_groups if mode == "optimal_decay" else 0
+        self._setup(eps_abs, eps_rel, max_iter, rho, polish)
+
+    # -- layout: z = [u (nu), g (n_gvars), s (nr)]; rows = [barrier (nr), u box (nu), g box, s >= 0]
+    def _setup(self, eps_abs: float, eps_rel: float, max_iter: int, rho: float, polish: bool):
+        nu, ng, nr = self.nu, self.n_gvars, self.nr
+        nz = nu + ng + nr
+        p_diag = np.concatenate([2 * self.w, np.full(ng, 2 * self.decay_penalty), np.zeros(nr)])
+        # Barrier rows: dense in u, one entry for the row's gamma variable, one for its slack.
+        rows, cols = [], []
+        for r in range(nr):
+            rows += [r] * nu + ([r] if ng else []) + [r]
+            cols += list(range(nu)) + ([nu + self.row_group[r]] if ng else []) + [nu + ng + r]
+        base = nr
+        for i in range(nz):  # box rows on every variable
+            rows.append(base + i)
+            cols.append(i)
+        self.n_con = nr + nz
+        # Build with markers 1..T so the CSC data array tells which triplet each entry is:
+        # values listed in triplet order are then scattered with one fancy index per update.
+        marker = np.arange(1, len(rows) + 1, dtype=float)
+        a = sp.csc_matrix((marker, (rows, cols)), shape=(self.n_con, nz))
+        self._csc_to_triplet = a.data.astype(int) - 1
+        self._triplet_values = np.ones(len(rows))
+        a.data = np.ones_like(a.data)
+        self._lower = np.concatenate([np.full(nr, -np.inf), np.full(nz, -np.inf)])
+        self._upper = np.full(self.n_con, np.inf)
+        lo, hi = self.gamma_range
+        self._lower[nr + nu : nr + nu + ng] = lo
+        self._upper[nr + nu : nr + nu + ng] = hi
+        self._lower[nr + nu + ng :] = 0.0  # slacks
+        q = np.concatenate([np.zeros(nu + ng), np.full(nr, self.slack_penalty)])
+        self._q = q
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            sp.diags(p_diag, format="csc"), q, a, self._lower, self._upper,
+            verbose=False, warm_starting=True, polishing=polish, rho=rho,
+            eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
+        )
+
+    def set_input_bounds(self, u_lo: np.ndarray, u_hi: np.ndarray) -> None:
+        """Input bounds may differ per episode (sampled params); set them at reset."""
+        s = slice(self.nr, self.nr + self.nu)
+        self._lower[s], self._upper[s] = u_lo, u_hi
+
+    def solve(
+        self,
+        u_nom: np.ndarray,
+        h: np.ndarray,
+        h_next: np.ndarray,
+        grad: np.ndarray,
+        active: np.ndarray,
+        gamma: np.ndarray,
+        fallback: np.ndarray | None = None,
+    ) -> FilterResult:
+        """Project u_nom. Rows r with active[r] False are ignored. `gamma` is per group: the
+        fixed or adaptive value, or the nominal value for OD-CBF."""
+        nu, nr = self.nu, self.nr
+        u_lo, u_hi = self._lower[nr : nr + nu], self._upper[nr : nr + nu]
+        u_ref = np.clip(u_nom, u_lo, u_hi)
+        gamma = np.asarray(gamma, dtype=float)
+        g_row = gamma[self.row_group]
+        if not (np.all(np.isfinite(h[active])) and np.all(np.isfinite(h_next[active]))
+                and np.all(np.isfinite(grad[active])) and np.all(np.isfinite(u_ref))):
+            # A NaN must never reach osqp (it would corrupt the workspace): treat as a failure.
+            return self._failed(u_ref, h, active, gamma, fallback, "non-finite barrier data")
+        h = np.where(active, h, 0.0)
+        h_next = np.where(active, h_next, 0.0)
+        grad = np.where(active[:, None], grad, 0.0)
+        offset = h_next - grad @ u_ref  # linearisation at the (clipped) nominal input
+        # Rows are scaled to unit gradient norm every step (osqp's own scaling is fixed at
+        # set-up): the slack is then measured in the same units for every row, and its L1 price
+        # rho becomes rho * |grad| for the scaled slack s' = s / |grad|.
+        norm = np.maximum(np.linalg.norm(grad, axis=1), 1e-9)
+        grad, h_s, offset = grad / norm[:, None], h / norm, offset / norm
+        # Barrier triplets come first, row by row: [grad (nu), h (OD-CBF only), 1 (slack)].
+        values = self._triplet_values
+        per_row = nu + (1 if self.n_gvars else 0) + 1
+        block = values[: nr * per_row].reshape(nr, per_row)
+        block[:, :nu] = grad
+        if self.n_gvars:
+            block[:, nu] = h_s
+        self.solver.update(Ax=values[self._csc_to_triplet])
+        lower = self._lower.copy()
+        if self.n_gvars:
+            lower[:nr] = np.where(active, h_s - offset, -np.inf)
+        else:
+            lower[:nr] = np.where(active, (1.0 - g_row) * h_s - offset, -np.inf)
+        q = self._q.copy()
+        q[nu + self.n_gvars :] = self.slack_penalty
+        q[:nu] = -2 * self.w * u_ref
+        if self.n_gvars:
+            q[nu : nu + self.n_gvars] = -2 * self.decay_penalty * gamma
+        self.solver.update(q=q, l=lower, u=self._upper)
+        t0 = time.perf_counter()
+        res = self.solver.solve()
+        solve_us = (time.perf_counter() - t0) * 1e6
+        status = res.info.status_val
+        ok = status in SOLVED and res.x is not None and np.all(np.isfinite(res.x))
+        if ok:
+            z = res.x
+            u_qp = np.clip(z[:nu], u_lo, u_hi)
+            slack = np.where(active, np.maximum(z[nu + self.n_gvars :], 0.0) * norm, 0.0)
+            g_used = z[nu : nu + self.n_gvars] if self.n_gvars else gamma
+        else:
+            u_qp, slack, g_used = u_ref.copy(), np.zeros(nr), gamma
+        infeasible = (not ok) or bool(np.any(slack > SLACK_TOL * (1 + np.abs(h))))
+        use_fallback = infeasible and (self.policy == "brake" or not ok)
+        if infeasible and self.policy == "raise":
+            raise InfeasibleSafetyError(
+                f"safety QP infeasible (status {res.info.status}, max slack {slack.max():.3g})"
+            )
+        u = u_qp
+        if use_fallback:
+            u = np.zeros(nu) if fallback is None else np.clip(fallback, u_lo, u_hi)
+        return FilterResult(
+            u=u, u_qp=u_qp, slack=slack, gamma=np.asarray(g_used, float), status=res.info.status,
+            iterations=int(res.info.iter), solve_us=solve_us, infeasible=infeasible,
+            fallback=use_fallback, h=np.where(active, h, 0.0), active=np.asarray(active, bool),
+        )
+
+    def _failed(self, u_ref, h, active, gamma, fallback, status: str) -> FilterResult:
+        if self.policy == "raise":
+            raise InfeasibleSafetyError(f"safety QP could not be solved: {status}")
+        u_lo, u_hi = self._lower[self.nr : self.nr + self.nu], self._upper[self.nr : self.nr + self.nu]
+        u = np.zeros(self.nu) if fallback is None else np.clip(fallback, u_lo, u_hi)
+        return FilterResult(
+            u=u, u_qp=u_ref.copy(), slack=np.zeros(self.nr), gamma=gamma, status=status,
+            iterations=0, solve_us=0.0, infeasible=True, fallback=True,
+            h=np.where(active, np.nan_to_num(h), 0.0), active=np.asarray(active, bool),
+        )

@@ -1,0 +1,65 @@
+"""Finding scenarios and tracks: a path, or the name of one shipped with asrl."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from asrl_cli.scenario.errors import Problem, ScenarioError
+from asrl_cli.scenario.loader import Document, load_document, validate
+from asrl_cli.scenario.schema import Scenario
+
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def shipped_dir(kind: str) -> Path:
+    """`scenarios` or `tracks`: the repository's folder, or the copy inside an installed wheel."""
+    repo = _PACKAGE.parent / kind
+    return repo if repo.is_dir() else _PACKAGE / "_shipped" / kind
+
+
+def shipped_scenarios() -> list[str]:
+    return sorted(p.stem for p in shipped_dir("scenarios").glob("*.yaml"))
+
+
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """A path that exists, else a shipped scenario by file name or stem."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    folder = shipped_dir("scenarios")
+    for candidate in (folder / path.name, folder / f"{path.name}.yaml"):
+        if candidate.is_file():
+            return candidate
+    known = ", ".join(shipped_scenarios())
+    raise ScenarioError(
+        [Problem(None, "", f"no scenario '{name_or_path}': not a file, nor a shipped scenario "
+                 f"(shipped: {known})")]
+    )
+
+
+@dataclass
+class LoadedScenario:
+    """A validated scenario with everything needed to locate errors and to reproduce it."""
+
+    spec: Scenario
+    doc: Document
+    path: Path
+
+    @property
+    def text(self) -> str:
+        return self.doc.text
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.doc.text.encode()).hexdigest()
+
+
+def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> LoadedScenario:
+    """Load, merge `extends`, apply `--set` overrides and validate; raises ScenarioError."""
+    path = resolve_scenario(name_or_path)
+    doc = load_document(path, overrides)
+    spec = validate(doc, Scenario)
+    return LoadedScenario(spec=spec, doc=doc, path=path)

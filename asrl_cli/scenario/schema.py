@@ -1,0 +1,335 @@
+"""The scenario schema: pydantic models that are the DSL's documentation.
+
+Every field carries a description (shown by `asrl schema` and in docs/dsl.md) and, where the paper
+or the authors' code fixes a number, that number is the default with its source named.
+Expressions are kept as strings here; `asrl_cli.model` compiles them to casadi.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Expression = Annotated[
+    str | float | int,
+    Field(description="A math expression (see docs/dsl.md: names, + - * / ^, functions)."),
+]
+
+
+class Strict(BaseModel):
+    """Base for all scenario models: unknown keys are errors, never silently ignored."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+# ----------------------------------------------------------------------------- distributions
+
+
+class Choice(Strict):
+    """Pick one of the listed values uniformly, once per episode."""
+
+    choice: list[float] = Field(min_length=1, description="Values to pick from (repeat a value to weight it).")
+
+
+class Uniform(Strict):
+    """A real number drawn uniformly from [low, high] once per episode."""
+
+    uniform: tuple[float, float] = Field(description="[low, high].")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Uniform:
+        if self.uniform[0] > self.uniform[1]:
+            raise ValueError("uniform: low must not exceed high")
+        return self
+
+
+class UniformInt(Strict):
+    """An integer drawn uniformly from [low, high] (both included) once per episode."""
+
+    uniform_int: tuple[int, int] = Field(description="[low, high], inclusive.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> UniformInt:
+        if self.uniform_int[0] > self.uniform_int[1]:
+            raise ValueError("uniform_int: low must not exceed high")
+        return self
+
+
+class NormalSpec(Strict):
+    mean: float = Field(description="Mean.")
+    std: float = Field(ge=0, description="Standard deviation.")
+
+
+class Normal(Strict):
+    """A real number drawn from a normal distribution once per episode, optionally clipped."""
+
+    normal: NormalSpec
+    clip: tuple[float, float] | None = Field(None, description="[low, high] clip of the sample.")
+
+
+Sampled = float | Choice | Uniform | UniformInt | Normal
+"""A number, or a distribution sampled at every reset."""
+
+
+# ----------------------------------------------------------------------------- dynamics
+
+
+class DynamicsModel(Strict):
+    """A dynamics model written in the DSL: named state/input vectors and an ODE per state."""
+
+    name: str | None = Field(None, description="Model name (informational).")
+    state: dict[str, int] = Field(
+        description="Ordered state vectors and their sizes, e.g. {p: 2, v: 2}.", min_length=1
+    )
+    input: dict[str, int] = Field(
+        description="Ordered input vectors and their sizes, e.g. {a: 2}.", min_length=1
+    )
+    params: dict[str, float] = Field(
+        default_factory=dict, description="Named constants used in `ode` and `bounds`."
+    )
+    ode: dict[str, Expression] = Field(
+        description="Time derivative of each state vector (continuous time), as expressions of "
+        "states, inputs and params."
+    )
+    bounds: dict[str, tuple[Expression, Expression]] = Field(
+        default_factory=dict,
+        description="[low, high] per state or input vector. Inputs are bounds of the safety QP "
+        "and of every controller; states are clipped after each step.",
+    )
+    integrator: Literal["euler", "rk4"] = Field("euler", description="Discretisation of `ode`.")
+
+
+class DynamicsRef(Strict):
+    """Use a built-in model (double_integrator, single_integrator, unicycle, kinematic_bicycle)
+    or a file written in the same form, with parameter overrides."""
+
+    model: str = Field(description="Built-in model name, or a path to a model YAML file.")
+    params: dict[str, float] = Field(default_factory=dict, description="Overrides of model params.")
+
+
+# ----------------------------------------------------------------------------- world
+
+
+class NavigationWorld(Strict):
+    """The paper's multi-robot navigation plane (reference notes section 2)."""
+
+    kind: Literal["navigation"]
+    arena_m: float = Field(
+        30.0, gt=0, description="Starts and goals lie on the border of [0, arena_m]^2 (notes 2.2)."
+    )
+    dt_s: float = Field(0.1, gt=0, description="Simulation step (notes 2.1).")
+    timeout_steps: int = Field(150, gt=0, description="Episode length in simulation steps.")
+    frame_skip: int = Field(3, ge=1, description="Simulation steps per agent decision (RL step).")
+    n_agents: int | UniformInt = Field(
+        UniformInt(uniform_int=(3, 7)),
+        description="Number of robots including the ego, sampled per episode (notes 2.1).",
+    )
+    max_agents: int | None = Field(
+        None, ge=2, description="Upper bound used to size observations and QP rows "
+        "(default: the largest n_agents). reset(options={'n_agents': n}) may not exceed it.",
+    )
+    start_separation_m: float = Field(8.0, ge=0, description="Minimum distance between starts.")
+    goal_separation_m: float = Field(8.0, ge=0, description="Minimum distance between goals.")
+    goal_distance_from_start_m: float = Field(
+        15.0, ge=0, description="Minimum distance of a goal from its own start."
+    )
+    collision_distance_m: float = Field(
+        5.0, gt=0, description="Ego collision when centres are closer than this (notes 2.1)."
+    )
+    goal_tolerance_m: float = Field(1.0, gt=0, description="Success within this distance.")
+    action_noise: float = Field(
+        0.001, ge=0, description="Every robot's input gets U(-n/2, n/2) noise (notes 2.1)."
+    )
+    sample_tries: int = Field(100, ge=1, description="Rejection-sampling tries per start/goal.")
+
+
+World = Annotated[NavigationWorld, Field(discriminator="kind")]
+
+
+# ----------------------------------------------------------------------------- agents
+
+
+class Nominal(Strict):
+    """The built-in nominal controller: a linear MPC on the model linearised at the current
+    state (A, B frozen over the horizon, as in the authors' code)."""
+
+    kind: Literal["mpc"] = "mpc"
+    target: Literal["goal", "waypoint"] = Field(
+        "goal",
+        description="goal: drive to the agent's goal (ablation mode). waypoint: the policy "
+        "chooses a waypoint offset in [-1, 1]^2 x waypoint_range_m (end-to-end mode).",
+    )
+    horizon: int = Field(12, ge=1, description="MPC horizon in steps (notes 2.5: ego 10, others 12).")
+    state_weights: list[float] = Field(
+        [10.0, 10.0, 1.0, 1.0], description="Diagonal of Q (paper appendix)."
+    )
+    input_weight: float = Field(0.02, gt=0, description="R = input_weight * I (paper appendix).")
+    waypoint_range_m: float = Field(1.0, gt=0, description="Waypoint box half-size (notes 2.5).")
+
+
+class AgentSafety(Strict):
+    """Which barriers an agent enforces, and with which parameters."""
+
+    barriers: list[str] = Field(default_factory=list, description="Names from safety.barriers.")
+    gamma: float | None = Field(
+        None, gt=0, le=1, description="Fixed gamma for a non-ego agent (notes 2.3: 0.8)."
+    )
+    params: dict[str, Sampled] = Field(
+        default_factory=dict, description="Overrides of barrier params for this agent, sampled "
+        "per agent per episode.",
+    )
+    active_if: Expression | None = Field(
+        None, description="Condition over the sampled params: the filter is used only if true "
+        "(e.g. 'D_s > 0': robots with D_s = 0 are not reactive).",
+    )
+    filter_model: dict[str, float] = Field(
+        default_factory=dict,
+        description="Dynamics param overrides for the model the filter predicts with (the "
+        "authors' ego CBF uses kd 0.04, ka 0.1 against the true 0.06, 0.08: notes 2.1).",
+    )
+
+
+class Agent(Strict):
+    dynamics: str = Field(description="A key of `dynamics:` or a built-in model name.")
+    params: dict[str, Sampled] = Field(default_factory=dict, description="Dynamics param overrides.")
+    nominal: Nominal = Field(default_factory=Nominal)
+    safety: AgentSafety = Field(default_factory=AgentSafety)
+
+
+class Agents(Strict):
+    ego: Agent = Field(description="The agent driven by the policy.")
+    others: Agent = Field(description="The other robots (count from world.n_agents - 1).")
+
+
+# ----------------------------------------------------------------------------- safety
+
+
+class Barrier(Strict):
+    """A control barrier function h >= 0 on the safe set, written as an expression.
+
+    Inside `h`, `ego` is the agent that enforces the barrier and `other` the neighbour when
+    `for_each: other` is set. The filter enforces h(x+) - h(x) >= -gamma * h(x)."""
+
+    name: str = Field(description="Name used by agents' safety.barriers and in diagnostics.")
+    h: Expression = Field(description="The barrier value.")
+    where: dict[str, Expression] = Field(
+        default_factory=dict, description="Named sub-expressions, evaluated in order."
+    )
+    params: dict[str, float] = Field(default_factory=dict, description="Default parameter values.")
+    for_each: Literal["other"] | None = Field(
+        None, description="'other': one constraint per neighbour; omitted: a single constraint."
+    )
+    gamma: str = Field("default", description="The gamma group (safety dimension) it belongs to.")
+
+
+class ClassK(Strict):
+    """The class-K function of the discrete CBF condition and how gamma is chosen."""
+
+    form: Literal["linear"] = Field("linear", description="alpha(h) = gamma * h.")
+    gamma: Literal["fixed", "optimal_decay", "adaptive"] = Field(
+        "adaptive",
+        description="fixed: S-CBF with `value`. optimal_decay: OD-CBF (Zeng et al. 2021), gamma "
+        "is a QP variable in `range` penalised towards `value`. adaptive: the policy outputs "
+        "gamma per group in [-1, 1], mapped onto `range`.",
+    )
+    value: float | None = Field(None, gt=0, le=1, description="gamma for fixed / nominal gamma for OD-CBF.")
+    range: tuple[float, float] = Field(
+        (0.01, 1.0), description="[gamma_min, gamma_max] (authors' configs: [0.01, 1.0])."
+    )
+    decay_penalty: float = Field(
+        1e4, ge=0, description="OD-CBF weight of (gamma - value)^2 (authors' racing value 1e4)."
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ClassK:
+        lo, hi = self.range
+        if not 0 < lo <= hi <= 1:
+            raise ValueError(f"range must satisfy 0 < low <= high <= 1, got [{lo}, {hi}]")
+        if self.gamma in ("fixed", "optimal_decay") and self.value is None:
+            raise ValueError(f"gamma: {self.gamma} needs `value`")
+        return self
+
+
+class Infeasible(Strict):
+    """What the filter does when the barrier constraints cannot all hold."""
+
+    policy: Literal["slack", "brake", "raise"] = Field(
+        "slack",
+        description="slack: soften the violated rows with an L1 penalty (reported in info). "
+        "brake: apply `fallback`. raise: stop the episode with an error.",
+    )
+    slack_penalty: float = Field(
+        100.0, gt=0,
+        description="L1 price of each barrier row's violation. Rows are scaled to a unit "
+        "gradient in u, so the violation is measured in input units; the penalty is exact (no "
+        "slack whenever the constraints can hold) once it exceeds the rows' multipliers, which "
+        "for ||u - u_nom||^2 are at most about 2 x the diameter of the input box.",
+    )
+    fallback: dict[str, Expression] = Field(
+        default_factory=dict,
+        description="Input per input vector for policy 'brake', as expressions of the state "
+        "(default: zero input).",
+    )
+
+
+class Solver(Strict):
+    """osqp settings of the safety QP."""
+
+    eps_abs: float = Field(1e-5, gt=0, description="osqp absolute tolerance.")
+    eps_rel: float = Field(1e-5, gt=0, description="osqp relative tolerance.")
+    max_iter: int = Field(4000, gt=0, description="osqp iteration limit (then: infeasible policy).")
+    rho: float = Field(1.0, gt=0, description="osqp ADMM step (1.0 halved iterations here).")
+    polish: bool = Field(True, description="osqp solution polishing (exact active-set solve).")
+    sqp_iterations: int = Field(
+        0, ge=0, description="Re-linearise barrier rows at the last solution this many times "
+        "(useful only when h(f(x, u)) is not affine in u).",
+    )
+
+
+class Safety(Strict):
+    barriers: list[Barrier] = Field(min_length=1)
+    class_k: ClassK = Field(default_factory=ClassK)
+    other_prediction: Literal["zero_input", "static"] = Field(
+        "zero_input",
+        description="How the filter predicts neighbours over one step: their own model with "
+        "zero input (constant velocity for a drag-free double integrator) or not moving.",
+    )
+    input_weights: list[float] | None = Field(
+        None, description="Diagonal W of ||u - u_nom||^2_W (default identity)."
+    )
+    infeasible: Infeasible = Field(default_factory=Infeasible)
+    solver: Solver = Field(default_factory=Solver)
+
+
+# ----------------------------------------------------------------------------- task
+
+
+class Observation(Strict):
+    neighbours: int | None = Field(
+        None, ge=0, description="k closest agents observed (default: max_agents - 1). Rows are "
+        "zero-padded and carry a 1/0 presence flag.",
+    )
+
+
+class Reward(Strict):
+    kind: Literal["progress"] = Field(
+        "progress", description="Distance to goal gained per step / initial distance (paper)."
+    )
+
+
+class Scenario(Strict):
+    """A complete experiment: world, agents, dynamics, barriers and task."""
+
+    asrl: Literal[1] = Field(description="DSL version.")
+    name: str = Field(description="Scenario name (used in run directory names).")
+    description: str = Field("", description="Free text for people.")
+    world: World
+    dynamics: dict[str, DynamicsRef | DynamicsModel] = Field(
+        default_factory=dict, description="Named dynamics: a built-in with overrides, or a "
+        "model written inline.",
+    )
+    agents: Agents
+    safety: Safety
+    observation: Observation = Field(default_factory=Observation)
+    reward: Reward = Field(default_factory=Reward)

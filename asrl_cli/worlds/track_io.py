@@ -1,0 +1,662 @@
+"""Track files: the authored YAML format and importers/exporters of the common CSV formats.
+
+YAML (``asrl_track: 1``) describes a closed centerline either by ``segments`` (straights, arcs,
+clothoids from a start pose; the small closure error is distributed smoothly) or by control
+``points`` (interpolated by a periodic spline). CSV importers read the ``x_m, y_m, w_tr_right_m,
+w_tr_left_m`` centerline format and the 7-column ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps;
+ax_mps2`` raceline format.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
+
+from asrl_cli.worlds.raceline import Raceline
+from asrl_cli.worlds.track import FloatArray, Track, TrackError, drop_duplicate_points
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+SAMPLE_M = 0.05  # spacing of the polyline generated from segments (the spline resamples it)
+DEFAULT_MAX_GAP_PCT = 5.0  # refuse segment tracks whose end misses the start by more
+DEFAULT_MAX_HEADING_DEG = 18.0  # ... or whose total turning misses +-360 deg by more (5 %)
+
+_TOP_KEYS = {
+    "asrl_track", "name", "description", "width_m", "width_ramp_m", "start", "segments",
+    "points", "closure",
+}
+
+
+# ---------------------------------------------------------------------------- YAML navigation
+class _Node:
+    """A value of the parsed document with its key path and position, for error messages."""
+
+    def __init__(self, value: Any, path: str, source: str, pos: tuple[int, int] | None = None):
+        self.value, self.path, self.source, self.pos = value, path, source, pos
+
+    def error(self, message: str) -> TrackError:
+        where = self.source + (f":{self.pos[0] + 1}:{self.pos[1] + 1}" if self.pos else "")
+        return TrackError(f"{where}: {self.path}: {message}" if self.path else f"{where}: {message}")
+
+    def _child_pos(self, key: Any) -> tuple[int, int] | None:
+        lc = getattr(self.value, "lc", None)
+        try:  # ruamel round-trip containers know where each key/item starts
+            return tuple(lc.key(key)) if isinstance(self.value, Mapping) else tuple(lc.item(key))
+        except (AttributeError, KeyError, IndexError, TypeError):
+            return self.pos
+
+    def get(self, key: str) -> _Node | None:
+        if key not in self.value:
+            return None
+        path = f"{self.path}.{key}" if self.path else key
+        return _Node(self.value[key], path, self.source, self._child_pos(key))
+
+    def require(self, key: str) -> _Node:
+        node = self.get(key)
+        if node is None:
+            raise self.error(f"missing required key {key!r}")
+        return node
+
+    def items(self) -> list[_Node]:
+        return [
+            _Node(v, f"{self.path}[{i}]", self.source, self._child_pos(i))
+            for i, v in enumerate(self.value)
+        ]
+
+    def mapping(self, allowed: Collection[str], required: Collection[str] = ()) -> _Node:
+        if not isinstance(self.value, Mapping):
+            raise self.error(f"must be a mapping with keys {sorted(allowed)}")
+        unknown = [k for k in self.value if k not in allowed]
+        if unknown:
+            raise self.error(f"unknown key {unknown[0]!r} (expected one of {sorted(allowed)})")
+        for key in sorted(required):
+            self.require(key)
+        return self
+
+    def sequence(self, min_len: int = 0) -> list[_Node]:
+        if isinstance(self.value, str | bytes) or not isinstance(self.value, Sequence):
+            raise self.error("must be a list")
+        if len(self.value) < min_len:
+            raise self.error(f"must have at least {min_len} entries, got {len(self.value)}")
+        return self.items()
+
+    def number(self, *, positive: bool = False, allow_inf: bool = False) -> float:
+        v = self.value
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.error(f"must be a number, got {v!r}")
+        x = float(v)
+        if math.isnan(x) or (math.isinf(x) and not allow_inf):
+            raise self.error(f"must be a finite number, got {v!r}")
+        if positive and not x > 0:
+            raise self.error(f"must be > 0, got {v!r}")
+        return x
+
+    def choice(self, options: Sequence[str]) -> str:
+        if self.value not in options:
+            raise self.error(f"must be one of {list(options)}, got {self.value!r}")
+        return str(self.value)
+
+
+def _widths(node: _Node) -> tuple[float, float]:
+    """``{left: l, right: r}`` or ``{total: t}`` (split evenly)."""
+    if not isinstance(node.value, Mapping):
+        raise node.error("must be a mapping {left: <m>, right: <m>} or {total: <m>}")
+    if "total" in node.value:
+        node.mapping({"total"})
+        half = 0.5 * node.require("total").number(positive=True)
+        return half, half
+    node.mapping({"left", "right"}, {"left", "right"})
+    return node.require("left").number(positive=True), node.require("right").number(positive=True)
+
+
+# ---------------------------------------------------------------------------- segments
+@dataclass(frozen=True)
+class Segment:
+    """One centerline piece with curvature varying linearly from ``k0`` to ``k1`` (1/m)."""
+
+    kind: str
+    length: float
+    k0: float
+    k1: float
+    width: tuple[float, float] | None = None
+
+    @property
+    def turn(self) -> float:
+        """Heading change over the segment, rad."""
+        return 0.5 * (self.k0 + self.k1) * self.length
+
+
+def _signed(node: _Node, curvature: float) -> float:
+    """Apply ``direction: left|right`` (left = positive curvature)."""
+    return curvature if node.choice(("left", "right")) == "left" else -curvature
+
+
+def parse_segment(node: _Node, k_prev: float) -> Segment:
+    """Parse one ``segments[i]`` entry.
+
+    :param node: the entry (a one-key mapping ``straight``/``arc``/``clothoid``).
+    :param k_prev: curvature at the end of the previous segment (clothoids start from it).
+    """
+    kinds = {"straight", "arc", "clothoid"}
+    if not isinstance(node.value, Mapping) or len(node.value) != 1:
+        raise node.error(f"must be a one-key mapping, one of {sorted(kinds)}")
+    kind = next(iter(node.value))
+    if kind not in kinds:
+        raise node.error(f"unknown segment type {kind!r} (expected one of {sorted(kinds)})")
+    body = node.require(kind)
+    width_node = body.get("width_m") if isinstance(body.value, Mapping) else None
+    width = _widths(width_node) if width_node is not None else None
+    if kind == "straight":
+        body.mapping({"length_m", "width_m"}, {"length_m"})
+        return Segment(kind, body.require("length_m").number(positive=True), 0.0, 0.0, width)
+    if kind == "arc":
+        body.mapping({"radius_m", "angle_deg", "direction", "width_m"},
+                     {"radius_m", "angle_deg", "direction"})
+        radius = body.require("radius_m").number(positive=True)
+        angle = body.require("angle_deg")
+        if not 0 < angle.number() <= 360:
+            raise angle.error(f"must be in (0, 360], got {angle.value!r}")
+        k = _signed(body.require("direction"), 1.0 / radius)
+        return Segment(kind, radius * math.radians(angle.number()), k, k, width)
+    body.mapping({"length_m", "to_radius_m", "direction", "width_m"}, {"length_m", "to_radius_m"})
+    length = body.require("length_m").number(positive=True)
+    to_radius = body.require("to_radius_m").number(positive=True, allow_inf=True)
+    if math.isinf(to_radius):
+        k1 = 0.0
+    else:
+        k1 = _signed(body.require("direction"), 1.0 / to_radius)
+    return Segment(kind, length, k_prev, k1, width)
+
+
+def _integrate_segments(
+    segments: Sequence[Segment], start: tuple[float, float, float], scale: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Sample the chained segments; curvatures are multiplied by ``scale``.
+
+    :return: ``(xy, sigma, seg_index)`` for every sample including both ends of the chain.
+    """
+    gl_x, gl_w = np.polynomial.legendre.leggauss(4)
+    x0, y0, th0 = start
+    xy_parts, sig_parts, idx_parts = [np.array([[x0, y0]])], [np.zeros(1)], [np.zeros(1, int)]
+    offset = 0.0
+    for k, seg in enumerate(segments):
+        n = max(int(np.ceil(seg.length / SAMPLE_M)), 1)
+        sig = np.linspace(0.0, seg.length, n + 1)
+        k0, dk = scale * seg.k0, scale * (seg.k1 - seg.k0) / seg.length
+
+        def theta(u: FloatArray, k0: float = k0, dk: float = dk, th: float = th0) -> FloatArray:
+            return th + k0 * u + 0.5 * dk * u * u
+
+        # Exact-enough position: 4-point Gauss-Legendre of (cos, sin) of the quadratic heading.
+        a, b = sig[:-1], sig[1:]
+        u = 0.5 * (a + b)[:, None] + 0.5 * (b - a)[:, None] * gl_x
+        th = theta(u)
+        step = 0.5 * (b - a)[:, None] * np.stack([np.cos(th) @ gl_w, np.sin(th) @ gl_w], axis=1)
+        pts = np.array([x0, y0]) + np.cumsum(step, axis=0)
+        xy_parts.append(pts)
+        sig_parts.append(offset + sig[1:])
+        idx_parts.append(np.full(n, k))
+        x0, y0 = pts[-1]
+        th0 = float(theta(np.array(seg.length)))
+        offset += seg.length
+    return np.vstack(xy_parts), np.concatenate(sig_parts), np.concatenate(idx_parts)
+
+
+def _segment_widths(
+    segments: Sequence[Segment],
+    default: tuple[float, float] | None,
+    sigma: FloatArray,
+    seg_index: NDArray[np.intp],
+    ramp_m: float,
+    node: _Node,
+) -> FloatArray:
+    """(2, n) left/right widths; a width change ramps linearly over a segment's first metres."""
+    per_seg = []
+    for i, seg in enumerate(segments):
+        w = seg.width or default
+        if w is None:
+            raise node.error(f"segments[{i}] has no width_m and there is no top-level width_m")
+        per_seg.append(w)
+    w_cur = np.array(per_seg).T  # (2, n_seg)
+    w_prev = np.roll(w_cur, 1, axis=1)
+    seg_start = np.concatenate([[0.0], np.cumsum([s.length for s in segments])])[:-1]
+    ramp = np.minimum(ramp_m, 0.5 * np.array([s.length for s in segments]))
+    into = sigma - seg_start[seg_index]
+    frac = np.clip(into / np.maximum(ramp[seg_index], 1e-12), 0.0, 1.0)
+    frac = np.where(ramp[seg_index] > 0, frac, 1.0)
+    return w_prev[:, seg_index] + (w_cur[:, seg_index] - w_prev[:, seg_index]) * frac
+
+
+def _closure_limits(node: _Node | None) -> tuple[float, float]:
+    if node is None or node.value == "auto":
+        return DEFAULT_MAX_GAP_PCT, DEFAULT_MAX_HEADING_DEG
+    if node.value == "strict":
+        return 0.0, 0.0
+    if isinstance(node.value, Mapping):
+        node.mapping({"max_gap_pct", "max_heading_deg"})
+        gap, head = node.get("max_gap_pct"), node.get("max_heading_deg")
+        return (
+            DEFAULT_MAX_GAP_PCT if gap is None else gap.number(),
+            DEFAULT_MAX_HEADING_DEG if head is None else head.number(),
+        )
+    raise node.error("must be 'auto', 'strict' or {max_gap_pct: .., max_heading_deg: ..}")
+
+
+def segments_to_polyline(
+    segments: Sequence[Segment],
+    start: tuple[float, float, float],
+    *,
+    max_gap_pct: float = DEFAULT_MAX_GAP_PCT,
+    max_heading_deg: float = DEFAULT_MAX_HEADING_DEG,
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.intp], dict[str, float]]:
+    """Chain segments into a closed polyline, distributing the closure error smoothly.
+
+    The heading error (total turning vs +-360 deg) is removed by scaling every curvature by the
+    same factor, so straights stay straight; the remaining position gap is removed by a shift
+    growing linearly with arc length (a constant tangent offset: no kink at the seam).
+    ``strict`` limits (0) still accept errors below 1 cm / 0.1 deg.
+
+    :param segments: parsed segments.
+    :param start: ``(x, y, heading_rad)`` of the start/finish point.
+    :param max_gap_pct: refuse if the end misses the start by more than this % of the length.
+    :param max_heading_deg: refuse if the total turning misses +-360 deg by more than this.
+    :return: ``(xy, sigma, seg_index, closure_report)`` without the repeated closing sample.
+    :raises TrackError: if the segments do not form a simple loop within the limits.
+    """
+    total = sum(s.turn for s in segments)
+    turns = round(total / (2 * math.pi))
+    if abs(turns) != 1:
+        raise TrackError(
+            f"segments turn by {math.degrees(total):.1f} deg in total; a closed track must turn"
+            " by +360 (counter-clockwise) or -360 deg (clockwise)"
+        )
+    heading_gap = math.degrees(total - 2 * math.pi * turns)
+    if abs(heading_gap) > max(max_heading_deg, 0.1):
+        raise TrackError(
+            f"segments turn by {math.degrees(total):.2f} deg: {abs(heading_gap):.2f} deg from"
+            f" +-360 (limit {max_heading_deg:g} deg); fix the arc angles"
+        )
+    xy, sigma, idx = _integrate_segments(segments, start, 2 * math.pi * turns / total)
+    length = float(sigma[-1])
+    gap = xy[-1] - xy[0]
+    gap_m = float(np.hypot(*gap))
+    gap_pct = 100.0 * gap_m / length
+    if gap_m > 0.01 and gap_pct > max_gap_pct:
+        raise TrackError(
+            f"segments do not close: the end is {gap_m:.3f} m from the start ({gap_pct:.2f} % of"
+            f" the length {length:.1f} m, limit {max_gap_pct:g} %); adjust the segment lengths"
+        )
+    xy = xy - gap[None, :] * (sigma / length)[:, None]
+    report = {"gap_m": gap_m, "gap_pct": gap_pct, "heading_gap_deg": heading_gap}
+    return xy[:-1], sigma[:-1], idx[:-1], report
+
+
+# ---------------------------------------------------------------------------- YAML tracks
+def _read_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise TrackError(f"{path}: cannot read track file: {exc.strerror}") from exc
+    try:
+        return YAML(typ="rt").load(text)
+    except YAMLError as exc:
+        raise TrackError(f"{path}: invalid YAML: {exc}") from exc
+
+
+def load_track_yaml(path: str | Path, **track_kwargs: Any) -> Track:
+    """Load an authored ``asrl_track: 1`` YAML track.
+
+    :param path: the YAML file.
+    :param track_kwargs: extra keyword arguments for :class:`Track` (e.g. ``node_spacing_m``).
+    :raises TrackError: with ``file:line:col: key.path: problem`` on invalid content.
+    """
+    path = Path(path)
+    return track_from_spec(_read_yaml(path), source=str(path), name=path.stem, **track_kwargs)
+
+
+def track_from_spec(
+    spec: Any, *, source: str = "<track>", name: str = "track", **track_kwargs: Any
+) -> Track:
+    """Build a track from a parsed YAML document (a mapping).
+
+    :param spec: the document (plain dict or ruamel round-trip map, which adds line numbers).
+    :param source: file name used in error messages.
+    :param name: default name if the document has none.
+    :param track_kwargs: extra keyword arguments for :class:`Track`.
+    :raises TrackError: on invalid content.
+    """
+    root = _Node(spec, "", source)
+    root.mapping(_TOP_KEYS, {"asrl_track"})
+    version = root.require("asrl_track")
+    if version.value != FORMAT_VERSION:
+        raise version.error(f"unsupported format version {version.value!r} (expected 1)")
+    name_node = root.get("name")
+    if name_node is not None:
+        if not isinstance(name_node.value, str) or not name_node.value:
+            raise name_node.error("must be a non-empty string")
+        name = name_node.value
+    width_node = root.get("width_m")
+    default_w = _widths(width_node) if width_node is not None else None
+    has_seg, has_pts = root.get("segments") is not None, root.get("points") is not None
+    if has_seg == has_pts:
+        raise root.error("give exactly one of 'segments' or 'points'")
+    kwargs: dict[str, Any] = {"name": name, "source": source, **track_kwargs}
+    if has_pts:
+        for key in ("start", "closure", "width_ramp_m"):
+            if root.get(key) is not None:
+                raise root.require(key).error("only applies to 'segments' tracks")
+        xy, w = _parse_points(root.require("points"), default_w)
+        return _build(xy, w[0], w[1], **kwargs)
+
+    start_node = root.require("start").mapping({"x_m", "y_m", "heading_deg"}, {"x_m", "y_m"})
+    heading = start_node.get("heading_deg")
+    start = (
+        start_node.require("x_m").number(),
+        start_node.require("y_m").number(),
+        math.radians(heading.number()) if heading is not None else 0.0,
+    )
+    ramp_node = root.get("width_ramp_m")
+    ramp = 2.0 if ramp_node is None else ramp_node.number()
+    if ramp < 0:
+        raise ramp_node.error("must be >= 0")
+    seg_nodes = root.require("segments").sequence(min_len=1)
+    segments: list[Segment] = []
+    for node in seg_nodes:
+        segments.append(parse_segment(node, segments[-1].k1 if segments else 0.0))
+    limits = _closure_limits(root.get("closure"))
+    try:
+        xy, sigma, idx, report = segments_to_polyline(
+            segments, start, max_gap_pct=limits[0], max_heading_deg=limits[1]
+        )
+    except TrackError as exc:
+        raise root.require("segments").error(str(exc)) from None
+    w = _segment_widths(segments, default_w, sigma, idx, ramp, root)
+    if report["gap_pct"] > 1.0:
+        log.warning(
+            "%s: segments miss the start by %.3f m (%.2f %% of the length); distributed",
+            source, report["gap_m"], report["gap_pct"],
+        )
+    else:
+        log.info("%s: closure error %.4f m distributed", source, report["gap_m"])
+    kwargs["meta"] = {"closure": report}
+    return _build(xy, w[0], w[1], **kwargs)
+
+
+def _build(xy: FloatArray, wl: FloatArray, wr: FloatArray, source: str, **kwargs: Any) -> Track:
+    try:
+        return Track(xy, wl, wr, source=source, **kwargs)
+    except TrackError as exc:
+        msg = str(exc)
+        raise TrackError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+
+
+def _parse_points(node: _Node, default: tuple[float, float] | None) -> tuple[FloatArray, FloatArray]:
+    rows = node.sequence()
+    xy = np.empty((len(rows), 2))
+    w = np.empty((2, len(rows)))
+    for i, row in enumerate(rows):
+        vals = row.sequence()
+        if len(vals) not in (2, 4):
+            raise row.error(f"must be [x, y] or [x, y, w_left, w_right], got {len(vals)} values")
+        xy[i] = [vals[0].number(), vals[1].number()]
+        if len(vals) == 4:
+            w[:, i] = [vals[2].number(positive=True), vals[3].number(positive=True)]
+        elif default is None:
+            raise row.error("has no widths and there is no top-level width_m")
+        else:
+            w[:, i] = default
+    return xy, w
+
+
+def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float = 0.5) -> Path:
+    """Write a track in the YAML ``points`` form with per-point widths.
+
+    :param track: the track.
+    :param path: output file.
+    :param spacing_m: spacing of the written control points along the centerline.
+    :return: the path written.
+    """
+    n = max(int(round(track.length / spacing_m)), 8)
+    s = np.arange(n) * (track.length / n)
+    xy = track.position(s)
+    wl, wr = track.widths(s)
+    lines = [
+        f"# Track {track.name!r}: {track.length:.2f} m, written by asrl (points form).",
+        *([f"# Source: {track.source}"] if track.source else []),
+        f"asrl_track: {FORMAT_VERSION}",
+        f"name: {track.name}",
+        "points:  # [x_m, y_m, w_left_m, w_right_m], driving order, closed implicitly",
+        *(
+            f"  - [{x:.4f}, {y:.4f}, {a:.4f}, {b:.4f}]"
+            for (x, y), a, b in zip(xy, wl, wr, strict=True)
+        ),
+    ]
+    out = Path(path)
+    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return out
+
+
+# ---------------------------------------------------------------------------- CSV
+def _split(line: str) -> list[str]:
+    delim = ";" if ";" in line else ("," if "," in line else None)
+    return [t.strip() for t in (line.split(delim) if delim else line.split())]
+
+
+def read_csv_table(path: str | Path, n_cols: int) -> tuple[list[str] | None, FloatArray]:
+    """Read a numeric CSV with ``,`` or ``;`` separators, ``#`` comments and optional header.
+
+    :param path: the file.
+    :param n_cols: required number of columns.
+    :return: ``(header names or None, (n, n_cols) data)``.
+    :raises TrackError: with ``file:line`` on malformed rows.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise TrackError(f"{path}: cannot read: {exc.strerror}") from exc
+    header: list[str] | None = None
+    rows: list[list[float]] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line:
+            continue
+        if line.startswith("#"):
+            names = _split(line.lstrip("#").strip())
+            if not rows and len(names) == n_cols and any(c.isalpha() for c in line):
+                header = names
+            continue
+        tokens = _split(line)
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            if not rows and header is None:  # an uncommented header line
+                header = tokens
+                continue
+            raise TrackError(f"{path}:{lineno}: not a row of numbers: {raw!r}") from None
+        if len(values) != n_cols:
+            raise TrackError(f"{path}:{lineno}: expected {n_cols} columns, got {len(values)}")
+        rows.append(values)
+    if not rows:
+        raise TrackError(f"{path}: no data rows")
+    return header, np.asarray(rows, dtype=float)
+
+
+def _centerline_columns(header: list[str] | None) -> tuple[int, int, int, int]:
+    """Column indices of x, y, w_right, w_left (header names win over the standard order)."""
+    if header is None:
+        return 0, 1, 2, 3
+    names = [h.lower() for h in header]
+
+    def find(pred: Any) -> int | None:
+        hits = [i for i, h in enumerate(names) if pred(h)]
+        return hits[0] if len(hits) == 1 else None
+
+    cols = (
+        find(lambda h: re.fullmatch(r"x(_m)?", h) is not None),
+        find(lambda h: re.fullmatch(r"y(_m)?", h) is not None),
+        find(lambda h: "right" in h),
+        find(lambda h: "left" in h),
+    )
+    if None in cols or len(set(cols)) != 4:
+        return 0, 1, 2, 3
+    return cols  # type: ignore[return-value]
+
+
+def import_centerline(
+    path: str | Path,
+    *,
+    reverse: bool = False,
+    name: str | None = None,
+    min_spacing_m: float = 0.0,
+    **track_kwargs: Any,
+) -> Track:
+    """Import a ``x_m, y_m, w_tr_right_m, w_tr_left_m`` centerline CSV as a Track.
+
+    Rows are taken in file order (that is the driving direction); a repeated closing point is
+    dropped.
+
+    :param path: the CSV file.
+    :param reverse: drive the track in the opposite direction (rows reversed, widths swapped).
+    :param name: track name (default: file stem without ``_centerline``).
+    :param min_spacing_m: drop points closer than this to the previously kept one (thins noisy,
+        very dense files).
+    :param track_kwargs: extra keyword arguments for :class:`Track`.
+    :raises TrackError: on malformed files or invalid geometry.
+    """
+    path = Path(path)
+    header, data = read_csv_table(path, 4)
+    ix, iy, iwr, iwl = _centerline_columns(header)
+    xy, wr, wl = data[:, [ix, iy]], data[:, iwr], data[:, iwl]
+    if min_spacing_m > 0:
+        keep = _thin(xy, min_spacing_m)
+        xy, wr, wl = xy[keep], wr[keep], wl[keep]
+    if reverse:
+        # Keep the first point as the start; left and right swap with the driving direction.
+        keep = drop_duplicate_points(xy)
+        xy, wl, wr = xy[keep], wl[keep], wr[keep]
+        idx = (-np.arange(len(xy))) % len(xy)
+        xy, wl, wr = xy[idx], wr[idx], wl[idx]
+    stem = name or re.sub(r"_centerline$", "", path.stem)
+    meta = {"imported_from": str(path), **({"reversed": True} if reverse else {})}
+    return _build(xy, wl, wr, source=str(path), name=stem, meta=meta, **track_kwargs)
+
+
+def _thin(xy: FloatArray, min_spacing: float) -> NDArray[np.bool_]:
+    keep = np.zeros(len(xy), dtype=bool)
+    last = xy[0]
+    keep[0] = True
+    for i in range(1, len(xy)):  # sequential by nature; runs once per import
+        if np.hypot(*(xy[i] - last)) >= min_spacing:
+            keep[i], last = True, xy[i]
+    return keep
+
+
+def write_centerline_csv(
+    track: Track, path: str | Path, *, spacing_m: float | None = None, delimiter: str = ","
+) -> Path:
+    """Write a ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` centerline CSV (no repeated closing point).
+
+    :param track: the track.
+    :param path: output file.
+    :param spacing_m: point spacing (default: the spline knot spacing).
+    :param delimiter: ``,`` or ``;``.
+    :return: the path written.
+    """
+    spacing = spacing_m or track.spline.spacing
+    n = max(int(round(track.length / spacing)), 8)
+    s = np.arange(n) * (track.length / n)
+    xy = track.position(s)
+    wl, wr = track.widths(s)
+    out = Path(path)
+    np.savetxt(
+        out, np.column_stack([xy, wr, wl]), fmt="%.6f", delimiter=delimiter,
+        header=delimiter.join(["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"]),
+    )
+    return out
+
+
+def _wrap_angle(a: FloatArray) -> FloatArray:
+    return np.mod(a + np.pi, 2 * np.pi) - np.pi
+
+
+def detect_heading_convention(xy: FloatArray, psi: FloatArray) -> str:
+    """Which heading convention a raceline's ``psi`` column uses.
+
+    :param xy: (n, 2) closed raceline points.
+    :param psi: (n,) heading column.
+    :return: ``"tangent"`` (psi is the tangent heading, 0 = +x) or ``"tum"`` (psi = 0 points
+        north: tangent heading = psi + pi/2).
+    :raises TrackError: if psi matches neither within 20 deg (median).
+    """
+    d = np.roll(xy, -1, axis=0) - np.roll(xy, 1, axis=0)
+    tangent = np.arctan2(d[:, 1], d[:, 0])
+    err_tan = float(np.median(np.abs(_wrap_angle(psi - tangent))))
+    err_tum = float(np.median(np.abs(_wrap_angle(psi + 0.5 * np.pi - tangent))))
+    if min(err_tan, err_tum) > math.radians(20.0):
+        raise TrackError(
+            f"psi matches neither the tangent nor the psi+pi/2 convention (median errors "
+            f"{math.degrees(err_tan):.0f} and {math.degrees(err_tum):.0f} deg)"
+        )
+    return "tangent" if err_tan <= err_tum else "tum"
+
+
+def import_raceline(path: str | Path, *, spacing_m: float = 0.2) -> Raceline:
+    """Import a 7-column ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2`` raceline CSV.
+
+    The heading convention is detected (and logged); heading, curvature and s are recomputed
+    from a periodic spline through x, y; v and a are taken from the file.
+
+    :param path: the CSV file.
+    :param spacing_m: knot spacing of the raceline spline.
+    :raises TrackError: on malformed files.
+    """
+    path = Path(path)
+    _, data = read_csv_table(path, 7)
+    keep = drop_duplicate_points(data[:, 1:3])
+    data = data[keep]
+    if len(data) < 4:
+        raise TrackError(f"{path}: a closed raceline needs at least 4 distinct points")
+    try:
+        convention = detect_heading_convention(data[:, 1:3], data[:, 3])
+    except TrackError as exc:
+        raise TrackError(f"{path}: {exc}") from None
+    log.info("%s: heading convention %r detected", path, convention)
+    return Raceline.from_points(
+        data[:, 1:3], data[:, 5], data[:, 6], spacing_m=spacing_m, heading_convention=convention
+    )
+
+
+def write_raceline_csv(raceline: Raceline, path: str | Path, *, convention: str = "tum") -> Path:
+    """Write a raceline in the 7-column ``;`` format.
+
+    :param raceline: the raceline.
+    :param path: output file.
+    :param convention: ``"tum"`` (psi = heading - pi/2) or ``"tangent"``.
+    :return: the path written.
+    """
+    psi = raceline.heading - (0.5 * np.pi if convention == "tum" else 0.0)
+    cols = [raceline.s, raceline.x, raceline.y, _wrap_angle(psi), raceline.curvature,
+            raceline.v, raceline.a]
+    out = Path(path)
+    np.savetxt(out, np.column_stack(cols), fmt="%.7f", delimiter="; ",
+               header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2")
+    return out
+
+
+__all__ = [
+    "FORMAT_VERSION", "Segment", "detect_heading_convention", "import_centerline",
+    "import_raceline", "load_track_yaml", "parse_segment", "read_csv_table", "save_track_yaml",
+    "segments_to_polyline", "track_from_spec", "write_centerline_csv", "write_raceline_csv",
+]
