@@ -30,6 +30,11 @@ SetOption = Annotated[
 ]
 
 
+def report(text: str) -> None:
+    """Error text goes to stderr unwrapped: one `file:line:col: path: message` per line."""
+    sys.stderr.write(text.rstrip("\n") + "\n")
+
+
 def user_errors(fn):
     """Bad input is a message and exit code 2, never a traceback."""
 
@@ -38,10 +43,10 @@ def user_errors(fn):
         try:
             return fn(*args, **kwargs)
         except ScenarioError as exc:
-            err_console.print(str(exc), markup=False, highlight=False)
+            report(str(exc))
             raise typer.Exit(2) from None
         except (ValueError, FileNotFoundError) as exc:
-            err_console.print(f"error: {exc}", markup=False, highlight=False)
+            report(f"error: {exc}")
             raise typer.Exit(2) from None
 
     return wrapper
@@ -62,7 +67,7 @@ def validate(
             compiled = compile_file(name, set_ or [])
         except ScenarioError as exc:
             failed += 1
-            err_console.print(str(exc), markup=False, highlight=False)
+            report(str(exc))
             continue
         console.print(f"[green]ok[/green] {name} ({compiled.name})")
     if failed:

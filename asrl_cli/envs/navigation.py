@@ -64,7 +64,9 @@ class NavigationEnv(gym.Env):
         if self.k_neighbours is None:
             self.k_neighbours = compiled.max_agents - 1
         obs_dim = 4 + ROW_FEATURES * self.k_neighbours
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        # Finite bounds far beyond anything reachable in an episode (robots at most ~100 m apart).
+        bound = np.float32(100.0 * self.world.arena_m)
+        self.observation_space = gym.spaces.Box(-bound, bound, shape=(obs_dim,), dtype=np.float32)
 
         sl = self.model.state.slices()
         self._p, self._v = sl["p"], sl.get("v")
@@ -115,6 +117,7 @@ class NavigationEnv(gym.Env):
         x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
         barrier_params, reactive = self._draw_barrier_params(n, rng)
         self.filter.set_input_bounds(u_lo[0], u_hi[0])
+        self.filter.reset()
         self.ep = Episode(
             n=n, x=x, goals=goals, theta=theta, theta_filter=theta_filter, u_lo=u_lo, u_hi=u_hi,
             x_lo=x_lo, x_hi=x_hi, barrier_params=barrier_params, reactive=reactive,

@@ -20,7 +20,7 @@ def bench_scenario(
     motion the filter only predicts with a zero-input model)."""
     largest = max(counts)
     over = [*overrides, "safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}",
-            f"world.max_agents={largest}"]
+            f"world.n_agents={largest}", f"world.max_agents={largest}"]
     env = env_from_compiled(compile_file(scenario, over))
     controller = BuiltinController(env)
     rows = []

@@ -143,7 +143,7 @@ def compile_scenario(loaded: LoadedScenario) -> CompiledScenario:
     if plans["others"].barriers and plans["others"].gamma is None:
         ctx.error(("agents", "others", "safety"), "others enforce barriers: set their `gamma`")
     groups = list(dict.fromkeys(b.group for b in plans["ego"].barriers))
-    if not groups:
+    if not spec.agents.ego.safety.barriers:
         ctx.error(("agents", "ego", "safety", "barriers"), "the ego enforces no barrier")
     n_agents = world.n_agents
     largest = int(n_agents if isinstance(n_agents, int) else n_agents.uniform_int[1])
@@ -174,7 +174,9 @@ def _plan(agent: Agent, role: str, barriers, by_name, ctx: CompileContext) -> Ag
             ctx.error((*path, "barriers", j), f"unknown barrier '{name}' (known: {known})")
         elif name in barriers:
             chosen.append(barriers[name])
-    known_params = {p for b in chosen for p in b.param_names}
+    # Params of barriers that failed to compile still count: their error is already reported.
+    known_params = {p for name in agent.safety.barriers if name in by_name
+                    for p in by_name[name][1].params}
     for key in agent.safety.params:
         if key not in known_params:
             ctx.error((*path, "params", key),

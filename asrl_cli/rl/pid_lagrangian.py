@@ -19,15 +19,19 @@ with the paper's table adding an EMA (alpha = 0.95), a derivative delay (1) and 
   change of the EMA-smoothed cost over ``delay`` updates (only rising cost is penalised).
 * ``lambda_k = clip(P + I + D, 0, lambda_max)``.
 
-EMA convention: ``ema <- alpha * ema + (1 - alpha) * x`` (alpha is the weight of the past). Both
-EMAs are initialised with the first measurement (no bias towards 0), and the derivative is 0
-until ``delay`` earlier smoothed costs exist.
+EMA convention: ``ema <- alpha * ema + (1 - alpha) * x`` (alpha is the weight of the past).
 
-Initialisation: lambda must *start* at ``lagrange_init``. The integral starts at
-``I_0 = lagrange_init / K_I``, so that a run that sits exactly on the limit keeps
-``lambda = lagrange_init`` (the integral is the PID's memory of the multiplier). With
-``K_I = 0`` there is no such memory: lambda is ``lagrange_init`` until the first update and then
-``P + D``.
+Initialisation: lambda must *start* at ``lagrange_init``.
+
+* The integral starts at ``I_0 = lagrange_init / K_I``, so ``K_I * I_0 = lagrange_init``: a run
+  that sits exactly on the limit keeps ``lambda = lagrange_init`` (the integral is the PID's
+  memory of the multiplier). With ``K_I = 0`` there is no such memory: lambda is
+  ``lagrange_init`` until the first update and then ``P + D``.
+* Both EMAs start at 0 and the derivative history holds ``delay`` zeros (``EMA(J_C)_0 = 0``).
+  The P term therefore ramps in over about ``1 / (1 - alpha)`` updates instead of jumping by
+  ``K_P * Delta_1`` (with K_P = 10, a first rollout without any cost would otherwise throw
+  lambda from 1 straight to 0). The first derivative is ``(1 - alpha) J_C,1``, i.e.
+  ``K_D (1 - alpha) J_C,1 <= 0.005`` with the paper's values.
 
 Rollouts in which no episode ended give no measurement of ``J_C``: the update is skipped and the
 whole state (lambda, integral, EMAs, derivative history) is left unchanged. This avoids the
@@ -52,11 +56,11 @@ class PIDLagrangianState:
     """Current multiplier lambda_k (used by the next policy update)."""
     integral: float
     """I_k, the clamped running sum of raw errors (starts at lagrange_init / K_I)."""
-    ema_delta: float | None = None
-    """EMA of Delta = J_C - d (None before the first measurement)."""
-    ema_cost: float | None = None
-    """EMA of J_C (None before the first measurement)."""
-    cost_history: list[float] = field(default_factory=list)
+    ema_delta: float = 0.0
+    """EMA of Delta = J_C - d (starts at 0)."""
+    ema_cost: float = 0.0
+    """EMA of J_C (starts at 0)."""
+    cost_history: list[float] = field(default_factory=lambda: [0.0])
     """The last ``delay`` values of ema_cost before the current one (oldest first)."""
     last_cost: float | None = None
     """J_C of the last measured rollout."""
@@ -128,7 +132,10 @@ class PIDLagrangian:
         self.delay = int(delay)
         integral0 = lagrange_init / self.ki if self.ki > 0 else 0.0
         self.state = PIDLagrangianState(
-            lam=float(lagrange_init), integral=integral0, i_term=self.ki * integral0
+            lam=float(lagrange_init),
+            integral=integral0,
+            cost_history=[0.0] * self.delay,
+            i_term=self.ki * integral0,
         )
 
     @classmethod
@@ -165,13 +172,9 @@ class PIDLagrangian:
         a = self.ema_alpha
         delta = j_c - self.cost_limit  # Delta_k (raw error)
         s.integral = max(0.0, s.integral + delta)  # I_k = (I_{k-1} + Delta_k)_+
-        if s.ema_delta is None or s.ema_cost is None:  # first measurement initialises the EMAs
-            s.ema_delta, s.ema_cost = delta, j_c
-        else:
-            s.ema_delta = a * s.ema_delta + (1.0 - a) * delta
-            s.ema_cost = a * s.ema_cost + (1.0 - a) * j_c
-        # derivative on the smoothed cost, `delay` updates back (0 until that history exists)
-        derivative = s.ema_cost - s.cost_history[0] if len(s.cost_history) == self.delay else 0.0
+        s.ema_delta = a * s.ema_delta + (1.0 - a) * delta
+        s.ema_cost = a * s.ema_cost + (1.0 - a) * j_c
+        derivative = s.ema_cost - s.cost_history[0]  # EMA(J_C)_k - EMA(J_C)_{k-delay}
         s.cost_history = (s.cost_history + [s.ema_cost])[-self.delay :]
 
         s.p_term = self.kp * s.ema_delta

@@ -21,7 +21,6 @@ import osqp
 import scipy.sparse as sp
 
 SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
-SLACK_TOL = 1e-6
 
 
 class InfeasibleSafetyError(RuntimeError):
@@ -71,6 +70,9 @@ class SafetyFilter:
         self.decay_penalty, self.slack_penalty = decay_penalty, slack_penalty
         self.w = np.ones(n_inputs) if input_weights is None else np.asarray(input_weights, float)
         self.n_gvars = n_groups if mode == "optimal_decay" else 0
+        # A violation below the solver's own accuracy is not an infeasibility.
+        self.slack_tol = 10 * max(eps_abs, eps_rel)
+        self.rho = rho
         self._setup(eps_abs, eps_rel, max_iter, rho, polish)
 
     # -- layout: z = [u (nu), g (n_gvars), s (nr)]; rows = [barrier (nr), u box (nu), g box, s >= 0]
@@ -109,6 +111,12 @@ class SafetyFilter:
             verbose=False, warm_starting=True, polishing=polish, rho=rho,
             eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
         )
+
+    def reset(self) -> None:
+        """Forget the warm start, so an episode's solutions do not depend on the previous one."""
+        self.solver.warm_start(x=np.zeros(self.nu + self.n_gvars + self.nr),
+                               y=np.zeros(self.n_con))
+        self.solver.update_settings(rho=self.rho)  # adaptive rho drifts within an episode
 
     def set_input_bounds(self, u_lo: np.ndarray, u_hi: np.ndarray) -> None:
         """Input bounds may differ per episode (sampled params); set them at reset."""
@@ -160,12 +168,12 @@ class SafetyFilter:
             lower[:nr] = np.where(active, (1.0 - g_row) * h_s - offset, -np.inf)
         q = self._q.copy()
         q[nu + self.n_gvars :] = self.slack_penalty
-        q[:nu] = -2 * self.w * u_ref
+        q[:nu] = -2 * self.w * np.asarray(u_nom, dtype=float)
         if self.n_gvars:
             q[nu : nu + self.n_gvars] = -2 * self.decay_penalty * gamma
         self.solver.update(q=q, l=lower, u=self._upper)
         t0 = time.perf_counter()
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         solve_us = (time.perf_counter() - t0) * 1e6
         status = res.info.status_val
         ok = status in SOLVED and res.x is not None and np.all(np.isfinite(res.x))
@@ -176,7 +184,7 @@ class SafetyFilter:
             g_used = z[nu : nu + self.n_gvars] if self.n_gvars else gamma
         else:
             u_qp, slack, g_used = u_ref.copy(), np.zeros(nr), gamma
-        infeasible = (not ok) or bool(np.any(slack > SLACK_TOL * (1 + np.abs(h))))
+        infeasible = (not ok) or bool(np.any(slack > self.slack_tol * norm))
         use_fallback = infeasible and (self.policy == "brake" or not ok)
         if infeasible and self.policy == "raise":
             raise InfeasibleSafetyError(

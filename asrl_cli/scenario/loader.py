@@ -14,6 +14,7 @@ import io
 import os
 import re
 import types
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -174,7 +175,9 @@ def _parse_yaml(text: str, pos_fn: PosFn) -> Any:
     yaml = YAML(typ="rt")
     yaml.preserve_quotes = True
     try:
-        return yaml.load(text)
+        with warnings.catch_warnings():  # e.g. reused anchors: legal YAML, noise on stderr
+            warnings.simplefilter("ignore")
+            return yaml.load(text)
     except Exception as exc:  # ruamel trips over some odd input; it is still the user's input
         raise ScenarioError([_yaml_problem(exc, text, pos_fn)]) from None
 

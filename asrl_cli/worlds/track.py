@@ -126,7 +126,11 @@ class ClosedSpline:
         self.spacing = self.length / n_nodes
         self.nodes: FloatArray = nodes
         self.input_s: FloatArray = input_s
-        self._c: FloatArray = np.ascontiguousarray(cs.c)  # (4, n_nodes, 2), highest power first
+        # Row k holds the x then y coefficients of interval k, highest power first: one gather
+        # per evaluation.
+        self._c: FloatArray = np.ascontiguousarray(
+            np.concatenate([cs.c[:, :, 0].T, cs.c[:, :, 1].T], axis=1)
+        )
 
     def wrap(self, s: ArrayLike) -> FloatArray:
         """Map ``s`` into ``[0, length)``.
@@ -137,57 +141,70 @@ class ClosedSpline:
         r = np.mod(np.asarray(s, dtype=float), self.length)
         return np.where(r >= self.length, r - self.length, r)  # mod can round up to length
 
-    def _local(self, s: ArrayLike) -> tuple[NDArray[np.intp], FloatArray]:
+    def _local(self, s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Coefficient rows (..., 8) and local parameter t of each s."""
         sw = self.wrap(s)
-        i = np.minimum((sw / self.spacing).astype(np.intp), self.n_nodes - 1)
-        return i, (sw - i * self.spacing)[..., None]
+        i = np.minimum((sw * (1.0 / self.spacing)).astype(np.intp), self.n_nodes - 1)
+        return self._c[i], sw - i * self.spacing
+
+    def eval_xy(self, s: ArrayLike, order: int = 2) -> list[FloatArray]:
+        """Components ``[x, y, x', y', x'', y'']`` (up to ``order``) at s, each of shape s.shape.
+
+        :param s: arc length(s).
+        :param order: highest derivative (0, 1 or 2).
+        """
+        c, t = self._local(s)
+        out: list[FloatArray] = []
+        for k in range(order + 1):
+            for off in (0, 4):  # x, then y
+                a3, a2, a1 = c[..., off], c[..., off + 1], c[..., off + 2]
+                if k == 0:
+                    out.append(((a3 * t + a2) * t + a1) * t + c[..., off + 3])
+                elif k == 1:
+                    out.append((3.0 * a3 * t + 2.0 * a2) * t + a1)
+                else:
+                    out.append(6.0 * a3 * t + 2.0 * a2)
+        return out
 
     def position(self, s: ArrayLike) -> FloatArray:
         """Points ``p(s)``, shape ``s.shape + (2,)``.
 
         :param s: arc length(s).
         """
-        i, t = self._local(s)
-        c = self._c
-        return ((c[0, i] * t + c[1, i]) * t + c[2, i]) * t + c[3, i]
+        return np.stack(self.eval_xy(s, 0), axis=-1)
 
     def derivatives(self, s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``p(s)``, ``p'(s)`` and ``p''(s)`` in one pass, each of shape ``s.shape + (2,)``.
 
         :param s: arc length(s).
         """
-        i, t = self._local(s)
-        c0, c1, c2, c3 = self._c[0, i], self._c[1, i], self._c[2, i], self._c[3, i]
-        p = ((c0 * t + c1) * t + c2) * t + c3
-        d1 = (3.0 * c0 * t + 2.0 * c1) * t + c2
-        d2 = 6.0 * c0 * t + 2.0 * c1
-        return p, d1, d2
+        x, y, dx, dy, ddx, ddy = self.eval_xy(s, 2)
+        return np.stack([x, y], -1), np.stack([dx, dy], -1), np.stack([ddx, ddy], -1)
 
     def heading(self, s: ArrayLike) -> FloatArray:
         """Tangent heading in (-pi, pi] from the derivative (no angle averaging).
 
         :param s: arc length(s).
         """
-        _, d1, _ = self.derivatives(s)
-        return np.arctan2(d1[..., 1], d1[..., 0])
+        _, _, dx, dy = self.eval_xy(s, 1)
+        return np.arctan2(dy, dx)
 
     def curvature(self, s: ArrayLike) -> FloatArray:
         """Signed curvature (positive turning left), 1/m.
 
         :param s: arc length(s).
         """
-        _, d1, d2 = self.derivatives(s)
-        cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
-        return cross / np.linalg.norm(d1, axis=-1) ** 3
+        _, _, dx, dy, ddx, ddy = self.eval_xy(s, 2)
+        return (dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
 
     def normal(self, s: ArrayLike) -> FloatArray:
         """Unit left normal, shape ``s.shape + (2,)``.
 
         :param s: arc length(s).
         """
-        _, d1, _ = self.derivatives(s)
-        t = d1 / np.linalg.norm(d1, axis=-1, keepdims=True)
-        return np.stack([-t[..., 1], t[..., 0]], axis=-1)
+        _, _, dx, dy = self.eval_xy(s, 1)
+        speed = np.hypot(dx, dy)
+        return np.stack([-dy / speed, dx / speed], axis=-1)
 
 
 _LOCATION = re.compile(r"\[\s*([-+0-9.eE]+)\s+([-+0-9.eE]+)")
@@ -216,6 +233,7 @@ class Track:
         source: str | None = None,
         node_spacing_m: float = 0.2,
         table_spacing_m: float = 0.05,
+        search_spacing_m: float = 0.2,
         meta: dict[str, Any] | None = None,
     ):
         """Build and validate a track from a closed polyline.
@@ -227,8 +245,8 @@ class Track:
         :param name: track name.
         :param source: where the track came from (file path); prefixes error messages.
         :param node_spacing_m: knot spacing of the centerline spline.
-        :param table_spacing_m: spacing of the dense table used for nearest-point search and the
-            boundary geometry.
+        :param table_spacing_m: spacing of the dense samples that make the boundary geometry.
+        :param search_spacing_m: spacing of the nearest-point search table.
         :param meta: free-form information (e.g. the closure report of authored tracks).
         :raises TrackError: if the polyline cannot be a valid closed track.
         """
@@ -262,7 +280,13 @@ class Track:
         self._dt = self.length / n_table
         self.table_s: FloatArray = np.arange(n_table) * self._dt
         self.table_xy: FloatArray = self._spline.position(self.table_s)
-        self._tree = cKDTree(self.table_xy)
+        # Nearest-point search uses a coarser table (about the knot spacing); Newton steps on the
+        # spline then make the foot point exact.
+        n_search = max(int(np.ceil(self.length / search_spacing_m)), 16)
+        self._search_ds = self.length / n_search
+        self._search_s = np.arange(n_search) * self._search_ds
+        self._search_xy = self._spline.position(self._search_s)
+        self._tree = cKDTree(self._search_xy)
         self._table_wl, self._table_wr = self.widths(self.table_s)
         normal = self._spline.normal(self.table_s)
         self._left_xy = self.table_xy + self._table_wl[:, None] * normal
@@ -314,6 +338,7 @@ class Track:
             source=self.source,
             node_spacing_m=self._spline.spacing,
             table_spacing_m=self._dt,
+            search_spacing_m=self._search_ds,
             meta={**self.meta, "reversed": not self.meta.get("reversed", False)},
         )
 
@@ -443,16 +468,16 @@ class Track:
         xy: ArrayLike,
         s_hint: ArrayLike | None = None,
         *,
-        window_m: float = 3.0,
-        newton_steps: int = 3,
+        window_m: float = 2.0,
+        newton_steps: int = 2,
     ) -> tuple[FloatArray, FloatArray]:
         """Frenet coordinates of Cartesian points.
 
-        Without a hint the nearest point of a dense centerline table is found globally
-        (k-d tree). With a hint (e.g. the car's previous ``s``) only the table within
-        ``window_m`` of the hint is searched, so a car never jumps to a nearby other part of the
-        track; if the best candidate lies on the window's edge (the hint was stale) that point
-        falls back to the global search. Both are refined by Newton steps on the spline.
+        Without a hint the nearest point of a centerline table is found globally (k-d tree).
+        With a hint (e.g. the car's previous ``s``) only the table within ``window_m`` of the
+        hint is searched, so a car never jumps to a nearby other part of the track; if the best
+        candidate lies on the window's edge (the hint was stale) that point falls back to the
+        global search. Both are refined by Newton steps on the spline.
 
         :param xy: (n, 2) points (or a single (2,) point).
         :param s_hint: (n,) previous arc lengths, NaN for "no hint", or None.
@@ -463,44 +488,40 @@ class Track:
         p = np.asarray(xy, dtype=float)
         single = p.ndim == 1
         p = np.atleast_2d(p)
+        px, py = p[:, 0], p[:, 1]
         s = self._table_search(p, s_hint, window_m)
-        s = self._newton(p, s, newton_steps)
-        pos, d1, _ = self._spline.derivatives(s)
-        e = p - pos
-        ey = (d1[:, 0] * e[:, 1] - d1[:, 1] * e[:, 0]) / np.linalg.norm(d1, axis=1)
-        return (s[0], ey[0]) if single else (s, ey)
+        spline, clamp = self._spline, self._search_ds
+        # Minimise |p - c(s)|^2 / 2. Steps are clamped to the table spacing so a poor Hessian near
+        # a centre of curvature cannot throw the foot point to another part of the track.
+        for _ in range(newton_steps):
+            x, y, dx, dy, ddx, ddy = spline.eval_xy(s, 2)
+            ex, ey = px - x, py - y
+            speed2 = dx * dx + dy * dy
+            hess = np.maximum(speed2 - ex * ddx - ey * ddy, 0.1 * speed2)
+            s = s + np.clip((ex * dx + ey * dy) / hess, -clamp, clamp)
+        s = self.wrap_s(s)
+        x, y, dx, dy = spline.eval_xy(s, 1)
+        lat = (dx * (py - y) - dy * (px - x)) / np.hypot(dx, dy)
+        return (s[0], lat[0]) if single else (s, lat)
 
     def _table_search(
         self, p: FloatArray, s_hint: ArrayLike | None, window_m: float
     ) -> FloatArray:
-        n_table = len(self.table_s)
         if s_hint is None:
-            return self.table_s[self._tree.query(p)[1]]
+            return self._search_s[self._tree.query(p)[1]]
+        n_table = len(self._search_s)
         hint = np.broadcast_to(np.asarray(s_hint, dtype=float), (len(p),))
         has = np.isfinite(hint)
-        m = max(int(np.ceil(window_m / self._dt)), 1)
-        j0 = np.rint(self.wrap_s(np.where(has, hint, 0.0)) / self._dt).astype(np.intp)
+        m = max(int(np.ceil(window_m / self._search_ds)), 1)
+        j0 = np.rint(self.wrap_s(np.where(has, hint, 0.0)) / self._search_ds).astype(np.intp)
         cand = (j0[:, None] + np.arange(-m, m + 1)) % n_table
-        d2 = np.sum((self.table_xy[cand] - p[:, None, :]) ** 2, axis=-1)
-        k = np.argmin(d2, axis=1)
-        s = self.table_s[cand[np.arange(len(p)), k]]
+        diff = self._search_xy[cand] - p[:, None, :]
+        k = np.argmin(np.einsum("ijk,ijk->ij", diff, diff), axis=1)
+        s = self._search_s[cand[np.arange(len(p)), k]]
         fallback = ~has | (k == 0) | (k == 2 * m)
         if fallback.any():
-            s[fallback] = self.table_s[self._tree.query(p[fallback])[1]]
+            s[fallback] = self._search_s[self._tree.query(p[fallback])[1]]
         return s
-
-    def _newton(self, p: FloatArray, s: FloatArray, steps: int) -> FloatArray:
-        # Minimise |p - c(s)|^2 / 2; steps are clamped to the table spacing so a poor Hessian
-        # near a centre of curvature cannot throw the foot point to another part of the track.
-        for _ in range(steps):
-            pos, d1, d2 = self._spline.derivatives(s)
-            e = p - pos
-            speed2 = np.sum(d1 * d1, axis=1)
-            grad = -np.sum(e * d1, axis=1)
-            hess = speed2 - np.sum(e * d2, axis=1)
-            hess = np.where(hess > 0.1 * speed2, hess, speed2)
-            s = s - np.clip(grad / hess, -self._dt, self._dt)
-        return self.wrap_s(s)
 
     def to_cartesian(self, s: ArrayLike, ey: ArrayLike) -> FloatArray:
         """Cartesian points of Frenet coordinates.

@@ -1,0 +1,195 @@
+"""Guarantees of the safety layer: forward invariance where the QP is feasible, OD-CBF limits,
+the exact batched projection, and the hand-derived barrier of the paper."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from asrl_cli.envs.factory import compile_file
+from asrl_cli.envs.navigation import NavigationEnv
+from asrl_cli.safety.filter import SafetyFilter
+from asrl_cli.safety.small_qp import project_batch
+
+
+def _nav(*overrides: str):
+    return compile_file("navigation", list(overrides))
+
+
+def _filter(compiled, rows: int, mode: str = "fixed", penalty: float = 1e4) -> SafetyFilter:
+    ck = compiled.spec.safety.class_k
+    return SafetyFilter(
+        compiled.model.nu, np.zeros(rows, dtype=int), 1, mode=mode, gamma_range=tuple(ck.range),
+        decay_penalty=penalty, slack_penalty=100.0, policy="slack",
+    )
+
+
+def test_barrier_value_and_jacobian_match_the_paper_equation():
+    compiled = _nav()
+    b = compiled.ego_plan.barriers[0]
+    xe = np.array([1.0, 2.0, 0.5, -1.0])  # p, v of the ego
+    xo = np.array([9.0, -4.0, -0.3, 0.7])
+    d_s, a_brake = 5.0, 6.4
+    dp, dv = xe[:2] - xo[:2], xe[2:] - xo[2:]
+    dist = np.linalg.norm(dp)
+    expected = dp @ dv / dist + np.sqrt(a_brake * (dist - d_s))
+    theta_b = b.params({"D_s": d_s, "a_brake": a_brake})
+    assert float(b.value_fn(xe, xo, theta_b)) == pytest.approx(expected, rel=1e-12)
+
+    # d h / d v_ego = dp / |dp| (the sqrt term does not depend on v); d h / d p_ego by hand:
+    jac = ca.Function("j", [b.value_fn.sx_in(0)], [ca.jacobian(
+        b.value_fn(b.value_fn.sx_in(0), xo, theta_b), b.value_fn.sx_in(0))])
+    grad = np.asarray(jac(xe)).ravel()
+    e = dp / dist
+    d_dot_dp = (dv - e * (e @ dv)) / dist
+    d_sqrt_dp = 0.5 * a_brake / np.sqrt(a_brake * (dist - d_s)) * e
+    np.testing.assert_allclose(grad[:2], d_dot_dp + d_sqrt_dp, rtol=1e-10)
+    np.testing.assert_allclose(grad[2:], e, rtol=1e-10)
+
+
+def test_row_gradient_is_exact_for_the_double_integrator():
+    """h(f(x, u)) is affine in u for the braking barrier: the linearised row is exact."""
+    compiled = _nav()
+    b = compiled.ego_plan.barriers[0]
+    assert b.affine_in_u
+    rng = np.random.default_rng(1)
+    theta = compiled.model.param_defaults
+    xe, xo = np.array([[0.0, 0.0, 2.0, 1.0]]), np.array([[8.0, 3.0, -1.0, 0.0]])
+    tb = b.param_defaults[None]
+    u0 = np.zeros((1, 2))
+    h, hn, g = b.rows_batch(xe, u0, xo, tb, theta[None], theta[None])
+    for _ in range(5):
+        u = rng.uniform(-8, 8, size=(1, 2))
+        _, hn_u, _ = b.rows_batch(xe, u, xo, tb, theta[None], theta[None])
+        assert hn_u[0] == pytest.approx(hn[0] + g[0] @ u[0], abs=1e-9)
+
+
+@pytest.mark.parametrize("prediction", ["zero_input", "static"])
+def test_barrier_stays_nonnegative_where_the_qp_is_feasible(prediction):
+    """Forward invariance (paper lemma): neighbours move exactly as the filter predicts, the
+    nominal input drives the ego at them, and h >= 0 must hold on every feasible step."""
+    compiled = _nav(f"safety.other_prediction={prediction}")
+    model, b = compiled.model, compiled.ego_plan.barriers[0]
+    rng = np.random.default_rng(7)
+    k = 3  # neighbours
+    filt = _filter(compiled, rows=k)
+    theta = model.params({"kd": 0.04, "ka": 0.1})  # filter model == true model here
+    x_lo, x_hi, u_lo, u_hi = model.bounds(theta)
+    filt.set_input_bounds(u_lo, u_hi)
+    tb = np.tile(b.param_defaults, (k, 1))
+    th = np.tile(theta, (k, 1))
+    checked = 0
+    while checked < 2000:
+        ego = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)])
+        others = np.column_stack([rng.uniform(-25, 25, (k, 2)), rng.uniform(-2, 2, (k, 2))])
+        others[:, :2] += ego[:2]
+        h0 = b.values_batch(np.tile(ego, (k, 1)), others, tb)
+        if np.any(h0 < 0):
+            continue
+        gamma = np.array([rng.uniform(0.01, 1.0)])
+        for _ in range(40):
+            target = others[rng.integers(k), :2]
+            u_nom = 8.0 * (target - ego[:2]) / max(np.linalg.norm(target - ego[:2]), 1e-9)
+            h, hn, g = b.rows_batch(np.tile(ego, (k, 1)), np.tile(u_nom, (k, 1)), others, tb, th, th)
+            res = filt.solve(u_nom, h, hn, g, np.ones(k, bool), gamma)
+            ego = model.step_batch(ego[None], res.u[None], theta[None])[0]
+            if prediction == "zero_input":
+                others = model.step_batch(others, np.zeros((k, 2)), th)
+            h_new = b.values_batch(np.tile(ego, (k, 1)), others, tb)
+            if not res.infeasible:
+                assert np.all(h_new >= (1 - gamma[0]) * h - 1e-6), (h, h_new, res)
+                assert np.all(h_new >= -1e-6)
+                checked += 1
+            if np.any(h_new < 0):
+                break
+
+
+def test_od_cbf_limits():
+    """Huge decay penalty: OD-CBF equals S-CBF at the nominal gamma. Zero penalty: feasible
+    whenever some gamma in the range makes S-CBF feasible."""
+    compiled = _nav()
+    model, b = compiled.model, compiled.ego_plan.barriers[0]
+    theta = model.param_defaults
+    _, _, u_lo, u_hi = model.bounds(theta)
+    rng = np.random.default_rng(3)
+    k = 4
+    tb, th = np.tile(b.param_defaults, (k, 1)), np.tile(theta, (k, 1))
+    lo, hi = compiled.spec.safety.class_k.range
+    agreements = rescued = 0
+    for _ in range(1500):
+        ego = np.concatenate([[0.0, 0.0], rng.uniform(-6, 6, 2)])
+        # Neighbours around the ego, closing in: tight enough that small gammas fail.
+        angle = rng.uniform(0, 2 * np.pi, k)
+        ring = rng.uniform(5.5, 9, k)[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        others = np.column_stack([ring, -0.5 * ring + rng.uniform(-2, 2, (k, 2))])
+        u_nom = rng.uniform(-8, 8, 2)
+        h, hn, g = b.rows_batch(np.tile(ego, (k, 1)), np.tile(u_nom, (k, 1)), others, tb, th, th)
+        if np.any(h < 0):
+            continue
+        gamma_nom = np.array([rng.uniform(lo, 0.3)])
+        active = np.ones(k, bool)
+        fixed = _filter(compiled, k, "fixed")
+        fixed.set_input_bounds(u_lo, u_hi)
+        stiff = _filter(compiled, k, "optimal_decay", penalty=1e8)
+        stiff.set_input_bounds(u_lo, u_hi)
+        r_fixed = fixed.solve(u_nom, h, hn, g, active, gamma_nom)
+        r_stiff = stiff.solve(u_nom, h, hn, g, active, gamma_nom)
+        if not r_fixed.infeasible:
+            np.testing.assert_allclose(r_stiff.u, r_fixed.u, atol=1e-3)
+            assert r_stiff.gamma[0] == pytest.approx(gamma_nom[0], abs=1e-3)
+            agreements += 1
+        free = _filter(compiled, k, "optimal_decay", penalty=0.0)
+        free.set_input_bounds(u_lo, u_hi)
+        at_max = _filter(compiled, k, "fixed")
+        at_max.set_input_bounds(u_lo, u_hi)
+        feasible_somewhere = not at_max.solve(u_nom, h, hn, g, active, np.array([hi])).infeasible
+        r_free = free.solve(u_nom, h, hn, g, active, gamma_nom)
+        if feasible_somewhere:
+            assert not r_free.infeasible
+            assert lo - 1e-6 <= r_free.gamma[0] <= hi + 1e-6
+            rescued += r_fixed.infeasible
+    assert agreements > 60
+    assert rescued > 0  # some states where the nominal gamma fails but OD-CBF finds one
+
+
+def test_batched_projection_is_exact_against_osqp():
+    """The others' exact enumeration solver equals osqp on random 2-input projection QPs."""
+    rng = np.random.default_rng(11)
+    n, m = 200, 5
+    u0 = rng.uniform(-6, 6, (n, 2))
+    g = rng.normal(size=(n, m, 2))
+    b = rng.uniform(-4, 1, (n, m))
+    b[:, -1] = -np.inf  # an unused row
+    lo, hi = np.full((n, 2), -4.0), np.full((n, 2), 4.0)
+    u, feasible = project_batch(u0, g, b, lo, hi)
+    for i in range(n):
+        f = SafetyFilter(2, np.zeros(m, int), 1, mode="fixed", gamma_range=(0.01, 1.0),
+                         decay_penalty=0.0, slack_penalty=1e4, policy="slack",
+                         eps_abs=1e-8, eps_rel=1e-8, max_iter=100000)
+        f.set_input_bounds(lo[i], hi[i])
+        active = np.isfinite(b[i])
+        # Encode rows g u >= b as barrier rows with gamma = 1, h = 0: grad u >= b - offset.
+        res = f.solve(u0[i], np.zeros(m), np.where(active, -b[i], 0.0) + g[i] @ np.clip(
+            u0[i], lo[i], hi[i]), g[i], active, np.array([1.0]))
+        if feasible[i]:
+            assert not res.infeasible
+            np.testing.assert_allclose(u[i], res.u, atol=1e-4)
+        else:
+            assert res.infeasible
+
+
+def test_env_filter_diagnostics_and_infeasibility_policy():
+    compiled = _nav("safety.class_k.gamma=fixed", "safety.class_k.value=0.2",
+                    "safety.infeasible.policy=brake")
+    env = NavigationEnv(compiled)
+    env.reset(seed=4, options={"n_agents": 7})
+    for _ in range(20):
+        _, _, term, trunc, info = env.step(np.zeros(0, dtype=np.float32))
+        assert info["qp_status"] in ("solved", "solved inaccurate") or info["fallback"]
+        assert info["h"].shape == (6,) and info["slack"].shape == (6,)
+        assert np.all(info["gamma"] == 0.2)
+        if info["qp_infeasible"]:
+            assert info["fallback"] == info["qp_infeasible"]
+        if term or trunc:
+            break
