@@ -82,6 +82,25 @@ def schema() -> None:
     sys.stdout.write(json.dumps(Scenario.model_json_schema(), indent=2) + "\n")
 
 
+@app.command()
+def docs(
+    out: Annotated[Path, typer.Option(help="Where to write the DSL reference.")] = Path("docs/dsl.md"),
+    check: Annotated[bool, typer.Option(help="Exit 1 if the file is not up to date.")] = False,
+) -> None:
+    """Generate the DSL reference (docs/dsl.md) from the schema."""
+    from asrl_cli.scenario.docgen import generate
+
+    text = generate()
+    if check:
+        if not out.is_file() or out.read_text() != text:
+            report(f"{out} is out of date: run `asrl docs --out {out}`")
+            raise typer.Exit(1)
+        return
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    console.print(f"wrote {out}")
+
+
 @app.command(name="compile")
 @user_errors
 def compile_cmd(scenario: str, set_: SetOption = None) -> None:

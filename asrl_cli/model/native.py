@@ -118,6 +118,8 @@ def _work_decls(dense: ca.Function, tmp_len: int) -> tuple[str, str]:
 def _wrapper_source(dense: ca.Function) -> str:
     """The batch loop: item k reads input i at in[i] + k*in_stride[i] (stride 0 = shared).
 
+    Its one argument is a control block {n, in, in_stride, out, out_stride} (pointers as
+    integers): a ctypes call costs ~0.2 us with one argument but ~0.6 us with five.
     Each item is evaluated into a scratch buffer and then copied out, so an output buffer may be
     the very array an input row came from (x <- step(x) in place): casadi's generated code may
     write an output before it has read all of its inputs.
@@ -139,17 +141,23 @@ def _wrapper_source(dense: ca.Function) -> str:
     impl = IMPL_NAME
     return f"""
 /* ---- asrl batch wrapper ---- */
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 #define ASRL_FREE {frees}
 
 CASADI_SYMBOL_EXPORT void asrl_init(void) {{ {impl}_incref(); }}
 
-CASADI_SYMBOL_EXPORT long long asrl_batch(long long n, const casadi_real** in,
-    const long long* in_stride, casadi_real** out, const long long* out_stride) {{
+CASADI_SYMBOL_EXPORT long long asrl_batch(const long long* ctl) {{
+  const long long n = ctl[0];
+  const casadi_real* const* in = (const casadi_real* const*) (uintptr_t) ctl[1];
+  const long long* in_stride = (const long long*) (uintptr_t) ctl[2];
+  casadi_real* const* out = (casadi_real* const*) (uintptr_t) ctl[3];
+  const long long* out_stride = (const long long*) (uintptr_t) ctl[4];
   long long k, ret = 0;
   int mem;
-{decls}  mem = {impl}_checkout();
+{decls}  (void) in; (void) in_stride; (void) out; (void) out_stride;
+  mem = {impl}_checkout();
   if (mem < 0) {{ ASRL_FREE; return -1; }}
   for (k = 0; k < n; ++k) {{
 {set_args}{set_res}    if ({impl}(arg, res, iw, w, mem)) {{ ret = k + 1; break; }}
@@ -167,9 +175,9 @@ def generate_source(fn: ca.Function) -> str:
     The compiler flags and machine are part of the source (a comment), so the source's hash names
     exactly one binary.
     """
-    dense = densified(fn)
     opts = {"with_header": False, "casadi_real": "double", "casadi_int": "long long int"}
     try:
+        dense = densified(fn)
         gen = ca.CodeGenerator("asrl_native", opts)
         gen.add(dense)
         body = gen.dump()
@@ -220,9 +228,8 @@ def _compile(source: str, target: Path) -> None:
 def _open(path: Path) -> tuple[ctypes.CDLL, Callable[..., int]]:
     """Load a built library, initialise it, and return it with its typed batch entry point."""
     lib = ctypes.CDLL(str(path))
-    entry = lib.asrl_batch
-    entry.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 4
-    entry.restype = ctypes.c_longlong
+    # A prototype-bound pointer is the cheapest ctypes call (~0.2 us for one pointer argument).
+    entry = ctypes.CFUNCTYPE(ctypes.c_longlong, ctypes.c_void_p)(("asrl_batch", lib))
     lib.asrl_init.restype = None
     lib.asrl_init()
     return lib, entry
@@ -335,7 +342,6 @@ class NativeFunction:
         self.library: Path | None = None
         self.compile_seconds: float | None = None
         self.fallback_reason: str | None = None
-        self._dense: ca.Function | None = None
         self._maps: dict[int, ca.Function] = {}
         self._setup_native()
 
@@ -361,20 +367,29 @@ class NativeFunction:
         self._setup_buffers()
 
     def _setup_buffers(self) -> None:
-        """Pointer and stride arrays the C loop reads, allocated once; their addresses fixed."""
-        self._in_ptr = np.zeros(max(1, self.n_in), dtype=np.uintp)
-        self._in_stride = np.zeros(max(1, self.n_in), dtype=np.int64)
-        self._out_ptr = np.zeros(max(1, self.n_out), dtype=np.uintp)
-        self._out_stride = np.zeros(max(1, self.n_out), dtype=np.int64)
-        self._own_ptr = np.zeros(max(1, self.n_out), dtype=np.uintp)  # internal outputs
+        """Pointer/stride arrays the C loop reads and the control blocks naming them, made once.
+
+        Two control blocks: one for caller-supplied `out` buffers, one for the internal ones.
+        """
+        n_in, n_out = max(1, self.n_in), max(1, self.n_out)
+        self._in_ptr = np.zeros(n_in, dtype=np.uintp)
+        self._in_stride = np.zeros(n_in, dtype=np.int64)
+        self._out_ptr = np.zeros(n_out, dtype=np.uintp)
+        self._out_stride = np.zeros(n_out, dtype=np.int64)
+        self._own_ptr = np.zeros(n_out, dtype=np.uintp)
         self._own_stride = np.array(self.out_sizes or [0], dtype=np.int64)
-        self._addr = tuple(
-            a.ctypes.data
-            for a in (self._in_ptr, self._in_stride, self._out_ptr, self._out_stride, self._own_ptr)
-        ) + (self._own_stride.ctypes.data,)
+        ins = [self._in_ptr.ctypes.data, self._in_stride.ctypes.data]
+        self._ctl_out = np.array(
+            [0, *ins, self._out_ptr.ctypes.data, self._out_stride.ctypes.data], dtype=np.int64
+        )
+        self._ctl_own = np.array(
+            [0, *ins, self._own_ptr.ctypes.data, self._own_stride.ctypes.data], dtype=np.int64
+        )
+        self._ctl_out_addr = self._ctl_out.ctypes.data
+        self._ctl_own_addr = self._ctl_own.ctypes.data
         self._in_obj: list[object] = [_UNBOUND] * self.n_in  # caller objects last bound
         self._in_shape: list[tuple[int, ...]] = [()] * self.n_in
-        self._in_rows = [-1] * self.n_in
+        self._in_rows = [-1] * self.n_in  # -1: shared by all items
         self._in_keep: list[np.ndarray | None] = [None] * self.n_in  # keeps pointers valid
         self._out_obj: list[object] = [_UNBOUND] * self.n_out
         self._out_shape: list[tuple[int, ...]] = [()] * self.n_out
@@ -382,18 +397,17 @@ class NativeFunction:
         self._reserve(1)
 
     def _reserve(self, n: int) -> None:
-        """Grow the internal output buffers to at least n rows (doubling: few reallocations)."""
+        """Grow the internal output buffers to at least n rows."""
         if self._own and self._own[0].shape[0] >= n:
             return
-        cap = max(n, 2 * self._own[0].shape[0]) if self._own else max(n, 8)
-        self._own = [np.empty((cap, s)) for s in self.out_sizes]
+        self._own = [np.empty((n, s)) for s in self.out_sizes]
         for j, b in enumerate(self._own):
             self._own_ptr[j] = b.ctypes.data
 
     # -- binding buffers -----------------------------------------------------------------------
 
     def _bind_input(self, i: int, a: object) -> None:
-        """Check input i and point the C argument array at it (the slow, first-sight path)."""
+        """Check input i and point the C argument array at it (the first-sight path)."""
         arr, rows, stride, own = check_input(a, self.in_sizes[i], i)
         self._in_ptr[i] = arr.ctypes.data
         self._in_stride[i] = stride
@@ -401,14 +415,6 @@ class NativeFunction:
         self._in_keep[i] = arr
         self._in_obj[i] = a if own else _UNBOUND  # a converted copy is never reused
         self._in_shape[i] = arr.shape
-
-    def _bind_inputs(self, inputs: tuple) -> list[int]:
-        """Bind all inputs, reusing pointers of arrays seen on the previous call."""
-        objs, shapes = self._in_obj, self._in_shape
-        for i, a in enumerate(inputs):
-            if a is not objs[i] or a.shape != shapes[i]:
-                self._bind_input(i, a)
-        return self._in_rows
 
     def _bind_outputs(self, out: list[np.ndarray], n: int) -> None:
         """Point the C result array at the caller's buffers, reusing last call's pointers."""
@@ -432,27 +438,34 @@ class NativeFunction:
         (in_sizes[i],) shared by all items. n is the batched inputs' common row count; with no
         batched input it is out's row count, else 1. Returns one (n, out_sizes[j]) array per
         output, each row column-major; with `out` given, those buffers are filled and returned.
+        An out buffer may be a batched input itself (x <- step(x) in place), not a shared one.
+        This is the hot path (a few us in all), hence written out in one piece.
         """
-        if len(inputs) != self.n_in:
-            raise TypeError(f"{self.name}: expected {self.n_in} inputs, got {len(inputs)}")
-        if self.fallback_reason is not None:
+        if self.fallback_reason is not None or len(inputs) != self.n_in:
             return self._fallback_batch(inputs, out)
-        rows = self._bind_inputs(inputs)
+        objs, shapes, rows = self._in_obj, self._in_shape, self._in_rows
+        for i, a in enumerate(inputs):
+            if a is not objs[i] or a.shape != shapes[i]:
+                self._bind_input(i, a)
         n = _batch_size(rows, out)
-        addr = self._addr
         if out is not None:
             self._bind_outputs(out, n)
-            self._run(n, addr[2], addr[3])
+            self._run(self._ctl_out, self._ctl_out_addr, n)
             return out
-        self._reserve(n)
-        self._run(n, addr[4], addr[5])
-        return [b[:n].copy() for b in self._own]
+        if self._own and self._own[0].shape[0] < n:
+            self._reserve(n)
+        self._run(self._ctl_own, self._ctl_own_addr, n)
+        own = self._own
+        if own and own[0].shape[0] == n:
+            return [b.copy() for b in own]  # copy: the buffers are reused by the next call
+        return [b[:n].copy() for b in own]
 
-    def _run(self, n: int, out_ptr: int, out_stride: int) -> None:
+    def _run(self, ctl: np.ndarray, ctl_addr: int, n: int) -> None:
         """One C call over the whole batch."""
         if n == 0:
             return
-        rc = self._entry(n, self._addr[0], self._addr[1], out_ptr, out_stride)
+        ctl[0] = n
+        rc = self._entry(ctl_addr)
         if rc:
             where = f"item {rc - 1}" if rc > 0 else "allocating work memory"
             raise RuntimeError(f"{self.name}: native evaluation failed at {where}")
@@ -485,15 +498,19 @@ class NativeFunction:
     # -- casadi fallback -----------------------------------------------------------------------
 
     def _mapped(self, n: int) -> ca.Function:
-        """The densified Function mapped over n items, built once per n."""
-        if self._dense is None:
-            self._dense = densified(self.fn)
+        """`fn` mapped over n items, built once per n.
+
+        No densifying needed here: `full()` densifies sparse results, and dense inputs are
+        projected onto sparse ones exactly as the native wrapper does.
+        """
         if n not in self._maps:
-            self._maps[n] = self._dense.map(n)
+            self._maps[n] = self.fn.map(n)
         return self._maps[n]
 
     def _fallback_batch(self, inputs: tuple, out: list[np.ndarray] | None) -> list[np.ndarray]:
         """Same contract as `batch`, evaluated by casadi's virtual machine."""
+        if len(inputs) != self.n_in:
+            raise TypeError(f"{self.name}: expected {self.n_in} inputs, got {len(inputs)}")
         checked = [check_input(a, self.in_sizes[i], i) for i, a in enumerate(inputs)]
         n = _batch_size([c[1] for c in checked], out)
         if n == 0:

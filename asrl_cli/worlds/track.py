@@ -287,6 +287,7 @@ class Track:
         self._search_s = np.arange(n_search) * self._search_ds
         self._search_xy = self._spline.position(self._search_s)
         self._tree = cKDTree(self._search_xy)
+        self._search_wmax = np.maximum(*self.widths(self._search_s))
         self._table_wl, self._table_wr = self.widths(self.table_s)
         normal = self._spline.normal(self.table_s)
         self._left_xy = self.table_xy + self._table_wl[:, None] * normal
@@ -475,9 +476,10 @@ class Track:
 
         Without a hint the nearest point of a centerline table is found globally (k-d tree).
         With a hint (e.g. the car's previous ``s``) only the table within ``window_m`` of the
-        hint is searched, so a car never jumps to a nearby other part of the track; if the best
-        candidate lies on the window's edge (the hint was stale) that point falls back to the
-        global search. Both are refined by Newton steps on the spline.
+        hint is searched, so a car never jumps to a nearby other part of the track. A hint is
+        treated as stale, and that point searched globally, if the best candidate lies on the
+        window's edge or the point is farther than ``window_m`` outside the track there. Both
+        are refined by Newton steps on the spline.
 
         :param xy: (n, 2) points (or a single (2,) point).
         :param s_hint: (n,) previous arc lengths, NaN for "no hint", or None.
@@ -516,9 +518,12 @@ class Track:
         j0 = np.rint(self.wrap_s(np.where(has, hint, 0.0)) / self._search_ds).astype(np.intp)
         cand = (j0[:, None] + np.arange(-m, m + 1)) % n_table
         diff = self._search_xy[cand] - p[:, None, :]
-        k = np.argmin(np.einsum("ijk,ijk->ij", diff, diff), axis=1)
-        s = self._search_s[cand[np.arange(len(p)), k]]
-        fallback = ~has | (k == 0) | (k == 2 * m)
+        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+        k = np.argmin(d2, axis=1)
+        best = cand[np.arange(len(p)), k]
+        s = self._search_s[best]
+        far = d2[np.arange(len(p)), k] > (self._search_wmax[best] + window_m) ** 2
+        fallback = ~has | (k == 0) | (k == 2 * m) | far
         if fallback.any():
             s[fallback] = self._search_s[self._tree.query(p[fallback])[1]]
         return s

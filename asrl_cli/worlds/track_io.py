@@ -419,12 +419,13 @@ def _parse_points(node: _Node, default: tuple[float, float] | None) -> tuple[Flo
     return xy, w
 
 
-def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float = 0.5) -> Path:
+def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float = 0.25) -> Path:
     """Write a track in the YAML ``points`` form with per-point widths.
 
     :param track: the track.
     :param path: output file.
-    :param spacing_m: spacing of the written control points along the centerline.
+    :param spacing_m: spacing of the written control points along the centerline (0.25 m keeps
+        the re-loaded boundaries within 1 mm even in 2 m-radius hairpins).
     :return: the path written.
     """
     n = max(int(round(track.length / spacing_m)), 8)
