@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import warnings
 from pathlib import Path
 
@@ -75,6 +76,9 @@ def casadi_reference(fn: ca.Function, inputs: list[np.ndarray], n: int) -> list[
 
 @pytest.fixture
 def cache(tmp_path: Path) -> Path:
+    """A private library cache; the tests using it need gcc (CI has it)."""
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not installed")
     return tmp_path / "native"
 
 
@@ -261,7 +265,8 @@ def test_fallback_layout_matches_native(
         np.testing.assert_allclose(s, f, rtol=0, atol=TOL)
 
 
-def test_fallback_without_gcc(cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fallback_without_gcc(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cache = tmp_path / "native"
     monkeypatch.setattr(native, "_compiler", lambda: None)
     with pytest.warns(RuntimeWarning, match="gcc not found"):
         nf = NativeFunction(drag_step(), cache_dir=cache)
@@ -278,3 +283,31 @@ def test_fallback_when_gcc_fails(cache: Path, monkeypatch: pytest.MonkeyPatch) -
         nf = NativeFunction(drag_step(), cache_dir=cache)
     assert not nf.is_native
     assert not list(cache.iterdir())  # no temporaries left behind
+
+
+def test_heap_work_arrays(cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Work arrays above the stack limit are malloc'ed: same numbers."""
+    monkeypatch.setattr(native, "STACK_LIMIT_BYTES", 0)
+    fn = barrier()
+    nf = NativeFunction(fn, cache_dir=cache)
+    assert "malloc" in nf.library.with_suffix(".c").read_text()
+    inputs = random_inputs(fn, 3, {2, 3})
+    for g, w in zip(nf.batch(*inputs), casadi_reference(fn, inputs, 3), strict=True):
+        np.testing.assert_allclose(g, w, rtol=0, atol=TOL)
+
+
+def test_empty_batch(cache: Path) -> None:
+    nf = NativeFunction(drag_step(), cache_dir=cache)
+    got = nf.batch(np.empty((0, 4)), np.empty((0, 2)), np.zeros(3))
+    assert [g.shape for g in got] == [(0, 4), (0, 2)]
+
+
+def test_unloadable_cached_library_is_rebuilt(cache: Path) -> None:
+    first = NativeFunction(drag_step(), cache_dir=cache)
+    broken = cache / "other"
+    broken.mkdir()
+    (broken / first.library.name).write_bytes(b"not a shared library")
+    nf = NativeFunction(drag_step(), cache_dir=broken)
+    assert nf.is_native and nf.compile_seconds is not None
+    x, u, th = random_inputs(nf.fn, 2, {2})
+    np.testing.assert_allclose(nf.batch(x, u, th)[0], first.batch(x, u, th)[0], rtol=0, atol=TOL)

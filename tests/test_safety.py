@@ -10,7 +10,8 @@ import pytest
 from asrl_cli.envs.factory import compile_file
 from asrl_cli.envs.navigation import NavigationEnv
 from asrl_cli.safety.filter import SafetyFilter
-from asrl_cli.safety.small_qp import project_batch
+from asrl_cli.model.native import NativeFunction
+from asrl_cli.safety.small_qp import build_projection
 
 
 def _nav(*overrides: str):
@@ -136,7 +137,8 @@ def test_od_cbf_limits():
         r_fixed = fixed.solve(u_nom, h, hn, g, active, gamma_nom)
         r_stiff = stiff.solve(u_nom, h, hn, g, active, gamma_nom)
         if not r_fixed.infeasible:
-            np.testing.assert_allclose(r_stiff.u, r_fixed.u, atol=1e-3)
+            # gamma may move by O(multiplier * h / penalty) and osqp stops at eps 1e-5.
+            np.testing.assert_allclose(r_stiff.u, r_fixed.u, atol=2e-3)
             assert r_stiff.gamma[0] == pytest.approx(gamma_nom[0], abs=1e-3)
             agreements += 1
         free = _filter(compiled, k, "optimal_decay", penalty=0.0)
@@ -160,15 +162,18 @@ def test_batched_projection_is_exact_against_osqp():
     u0 = rng.uniform(-6, 6, (n, 2))
     g = rng.normal(size=(n, m, 2))
     b = rng.uniform(-4, 1, (n, m))
-    b[:, -1] = -np.inf  # an unused row
+    used = np.ones((n, m))
+    used[:, -1] = 0.0  # an unused row
     lo, hi = np.full((n, 2), -4.0), np.full((n, 2), 4.0)
-    u, feasible = project_batch(u0, g, b, lo, hi)
+    project = NativeFunction(build_projection(2, m))
+    u, feasible = project.batch(u0, g.reshape(n, 2 * m), b, used, lo, hi)
+    feasible = feasible[:, 0] > 0.5
     for i in range(n):
         f = SafetyFilter(2, np.zeros(m, int), 1, mode="fixed", gamma_range=(0.01, 1.0),
                          decay_penalty=0.0, slack_penalty=1e4, policy="slack",
                          eps_abs=1e-8, eps_rel=1e-8, max_iter=100000)
         f.set_input_bounds(lo[i], hi[i])
-        active = np.isfinite(b[i])
+        active = used[i] > 0
         # Encode rows g u >= b as barrier rows with gamma = 1, h = 0: grad u >= b - offset.
         res = f.solve(u0[i], np.zeros(m), np.where(active, -b[i], 0.0) + g[i] @ np.clip(
             u0[i], lo[i], hi[i]), g[i], active, np.array([1.0]))
@@ -193,3 +198,43 @@ def test_env_filter_diagnostics_and_infeasibility_policy():
             assert info["fallback"] == info["qp_infeasible"]
         if term or trunc:
             break
+
+
+def test_lq_mpc_equals_the_condensed_least_squares_solution():
+    """The Riccati recursion gives the same first input as solving the stacked problem."""
+    from asrl_cli.behaviours.mpc import build_lq_mpc
+
+    compiled = _nav()
+    model = compiled.model
+    horizon = 6
+    mpc = NativeFunction(build_lq_mpc(model, horizon))
+    theta = model.param_defaults
+    rng = np.random.default_rng(0)
+    q = np.array([10.0, 10.0, 1.0, 1.0])
+    r = 0.02
+    for _ in range(5):
+        x0 = np.concatenate([rng.uniform(0, 30, 2), rng.uniform(-4, 4, 2)])
+        goal = np.concatenate([rng.uniform(0, 30, 2), [0.0, 0.0]])
+        u_riccati = mpc.batch(x0, goal, theta, q, np.array([r]))[0][0]
+        # Oracle: linearise numerically at (x0, 0) and solve the stacked least squares.
+        eps = 1e-6
+        f0 = model.step_batch(x0[None], np.zeros((1, 2)), theta[None])[0]
+        a = np.column_stack([(model.step_batch((x0 + eps * e)[None], np.zeros((1, 2)),
+                                               theta[None])[0] - f0) / eps for e in np.eye(4)])
+        b = np.column_stack([(model.step_batch(x0[None], (eps * e)[None], theta[None])[0] - f0)
+                             / eps for e in np.eye(2)])
+        c = f0 - a @ x0
+        rows, rhs = [], []
+        for k in range(1, horizon + 1):  # x_k = A^k x0 + sum_j A^(k-1-j) (B u_j + c)
+            m_k = np.zeros((4, 2 * horizon))
+            free = np.linalg.matrix_power(a, k) @ x0
+            for j in range(k):
+                ak = np.linalg.matrix_power(a, k - 1 - j)
+                m_k[:, 2 * j:2 * j + 2] = ak @ b
+                free = free + ak @ c
+            rows.append(np.sqrt(q)[:, None] * m_k)
+            rhs.append(np.sqrt(q) * (goal - free))
+        rows.append(np.sqrt(r) * np.eye(2 * horizon))
+        rhs.append(np.zeros(2 * horizon))
+        u_ls = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0][:2]
+        np.testing.assert_allclose(u_riccati, u_ls, rtol=1e-4, atol=1e-4)

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shapely.geometry import MultiLineString
 
 from asrl_cli.worlds.raceline import (
     RacelineError,
@@ -23,6 +22,7 @@ from asrl_cli.worlds.track_io import (
     save_track_yaml,
     track_from_spec,
     write_centerline_csv,
+    write_raceline_csv,
 )
 from asrl_cli.worlds.track_plot import plot_track
 
@@ -30,12 +30,14 @@ TRACKS_DIR = Path(__file__).resolve().parents[1] / "tracks"
 SHIPPED = sorted(p.stem for p in TRACKS_DIR.glob("*.yaml"))
 
 
-def boundaries(track: Track) -> MultiLineString:
-    return MultiLineString([track.left_boundary, track.right_boundary])
-
-
 def hausdorff(a: Track, b: Track) -> float:
-    return boundaries(a).hausdorff_distance(boundaries(b))
+    """Hausdorff distance between the boundary sets of two tracks (either driving direction)."""
+    pairs = (
+        ((a.left_boundary, b.left_boundary), (a.right_boundary, b.right_boundary))
+        if a.is_ccw == b.is_ccw
+        else ((a.left_boundary, b.right_boundary), (a.right_boundary, b.left_boundary))
+    )
+    return max(x.hausdorff_distance(y) for x, y in pairs)
 
 
 def write_yaml(tmp_path: Path, text: str, name: str = "t.yaml") -> Path:
@@ -106,19 +108,26 @@ def test_frenet_round_trip(shipped: dict[str, Track], name: str) -> None:
 def test_circle_from_arcs_is_analytic() -> None:
     radius = 9.0
     arc = {"arc": {"radius_m": radius, "angle_deg": 90, "direction": "right"}}
-    track = track_from_spec({
-        "asrl_track": 1, "width_m": {"total": 2.0},
-        "start": {"x_m": 1, "y_m": 2, "heading_deg": 30}, "segments": [arc] * 4,
-    })
+    track = track_from_spec(
+        {
+            "asrl_track": 1,
+            "width_m": {"total": 2.0},
+            "start": {"x_m": 1, "y_m": 2, "heading_deg": 30},
+            "segments": [arc] * 4,
+        }
+    )
     assert track.length == pytest.approx(2 * math.pi * radius, rel=1e-6)
     assert track.meta["closure"]["gap_m"] < 1e-6
     s = np.linspace(0, track.length, 500, endpoint=False)
     np.testing.assert_allclose(track.curvature(s), -1.0 / radius, rtol=1e-4)
     expected = math.radians(30) - s / radius
     np.testing.assert_allclose(np.angle(np.exp(1j * (track.heading(s) - expected))), 0, atol=1e-5)
-    center = np.array([1, 2]) + radius * np.array([math.sin(math.radians(30)),
-                                                   -math.cos(math.radians(30))])
-    np.testing.assert_allclose(np.linalg.norm(track.position(s) - center, axis=1), radius, rtol=1e-6)
+    center = np.array([1, 2]) + radius * np.array(
+        [math.sin(math.radians(30)), -math.cos(math.radians(30))]
+    )
+    np.testing.assert_allclose(
+        np.linalg.norm(track.position(s) - center, axis=1), radius, rtol=1e-6
+    )
     assert not track.is_ccw
 
 
@@ -140,8 +149,8 @@ def test_oval_is_analytic() -> None:
     np.testing.assert_allclose(np.abs(h[away & on_straight & ~bottom]), math.pi, atol=1e-4)
 
 
-def test_oval_analytic_heading_has_no_seam_kink(shipped: dict[str, Track]) -> None:
-    track = shipped["general"]
+def test_no_kink_at_seam(general: Track) -> None:
+    track = general
     eps = 1e-4
     h = track.heading(np.array([track.length - eps, 0.0, eps]))
     assert np.max(np.abs(np.diff(np.unwrap(h)))) < 1e-3
@@ -195,6 +204,13 @@ def test_seam_arithmetic(general: Track) -> None:
     assert general.ds(s[1], s[0]) == pytest.approx(0.04, abs=1e-6)
 
 
+def test_contains_and_boundary_distance(general: Track) -> None:
+    s = np.array([5.0, 5.0, 5.0, 60.0])  # main straight (width 1.1 + 1.1) and elsewhere
+    xy = general.to_cartesian(s, np.array([0.5, -1.0, 1.3, 0.0]))
+    np.testing.assert_array_equal(general.contains(xy), [True, True, False, True])
+    np.testing.assert_allclose(general.boundary_distance(xy[:3]), [0.6, 0.1, 0.2], atol=1e-3)
+
+
 # ---------------------------------------------------------------------------- CSV importers
 def _csv_rows(track: Track, spacing: float = 0.5) -> np.ndarray:
     n = int(round(track.length / spacing))
@@ -213,10 +229,11 @@ def test_centerline_csv_variants_give_same_track(tmp_path: Path, general: Track)
         "closing_point": ["x_m, y_m, w_tr_right_m, w_tr_left_m", *body, body[0]],
         "no_header": body,
     }
-    reference = import_centerline(write_yaml(tmp_path, "\n".join(body), "ref.csv"))
+    fast = {"table_spacing_m": 0.1}  # boundary vertices every 0.1 m: chord error < 0.5 mm
+    reference = import_centerline(write_yaml(tmp_path, "\n".join(body), "ref.csv"), **fast)
     assert reference.length == pytest.approx(general.length, rel=1e-4)
     for name, lines in variants.items():
-        track = import_centerline(write_yaml(tmp_path, "\n".join(lines), f"{name}.csv"))
+        track = import_centerline(write_yaml(tmp_path, "\n".join(lines), f"{name}.csv"), **fast)
         assert track.length == pytest.approx(reference.length, rel=1e-6), name
         assert hausdorff(track, reference) < 1e-3, name
         np.testing.assert_allclose(track.position(0.0), rows[0, :2], atol=1e-9)
@@ -226,7 +243,7 @@ def test_centerline_csv_variants_give_same_track(tmp_path: Path, general: Track)
     rev_path = write_yaml(
         tmp_path, "\n".join(";".join(f"{v:.6f}" for v in r) for r in rev_rows), "rev.csv"
     )
-    rev = import_centerline(rev_path)
+    rev = import_centerline(rev_path, **fast)
     assert rev.length == pytest.approx(reference.length, rel=1e-6)
     assert hausdorff(rev, reference) < 1e-3  # same boundary set
     assert rev.is_ccw != reference.is_ccw
@@ -234,7 +251,7 @@ def test_centerline_csv_variants_give_same_track(tmp_path: Path, general: Track)
     assert back.length == pytest.approx(reference.length, rel=1e-6)
     assert back.left_boundary.hausdorff_distance(reference.left_boundary) < 1e-3
     assert back.right_boundary.hausdorff_distance(reference.right_boundary) < 1e-3
-    flipped = import_centerline(rev_path, reverse=True)
+    flipped = import_centerline(rev_path, reverse=True, **fast)
     np.testing.assert_allclose(flipped.position(0.0), rev.position(0.0), atol=1e-9)
     assert flipped.left_boundary.hausdorff_distance(reference.left_boundary) < 1e-3
 
@@ -268,8 +285,13 @@ def test_raceline_csv_heading_conventions(tmp_path: Path, shipped: dict[str, Tra
         psi = np.angle(np.exp(1j * psi))
         table = np.column_stack([s, xy, psi, track.curvature(s), v, a])
         path = tmp_path / f"{convention}.csv"
-        np.savetxt(path, table, delimiter="; ", fmt="%.7f",
-                   header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2")
+        np.savetxt(
+            path,
+            table,
+            delimiter="; ",
+            fmt="%.7f",
+            header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2",
+        )
         line = import_raceline(path)
         assert line.heading_convention == convention
         np.testing.assert_allclose(line.xy, xy, atol=1e-6)
@@ -277,6 +299,11 @@ def test_raceline_csv_heading_conventions(tmp_path: Path, shipped: dict[str, Tra
         np.testing.assert_allclose(np.angle(np.exp(1j * (line.heading - heading))), 0, atol=1e-3)
         np.testing.assert_allclose(line.s, s, atol=1e-3)
         assert line.length == pytest.approx(track.length, rel=1e-5)
+    optimised = min_curvature_raceline(track, 0.3)
+    again = import_raceline(write_raceline_csv(optimised, tmp_path / "opt.csv"))
+    assert again.heading_convention == "tum"
+    np.testing.assert_allclose(again.xy, optimised.xy, atol=1e-6)
+    np.testing.assert_allclose(again.v, optimised.v, atol=1e-6)
     path = tmp_path / "garbage.csv"
     table[:, 3] = heading + 2.0  # neither convention
     np.savetxt(path, table, delimiter=";")
@@ -292,10 +319,13 @@ def test_invalid_widths_refused(tmp_path: Path) -> None:
     wl[7] = 0.0
     with pytest.raises(TrackError, match=r"left width must be > 0 \(point 7"):
         Track(xy, wl, 1.0)
-    path = write_yaml(tmp_path, (
-        "asrl_track: 1\nwidth_m: {left: 1.0, right: -0.5}\n"
-        "points: [[0, 0], [10, 0], [10, 10], [0, 10]]\n"
-    ))
+    path = write_yaml(
+        tmp_path,
+        (
+            "asrl_track: 1\nwidth_m: {left: 1.0, right: -0.5}\n"
+            "points: [[0, 0], [10, 0], [10, 10], [0, 10]]\n"
+        ),
+    )
     with pytest.raises(TrackError, match=r"t\.yaml:2:\d+: width_m\.right: must be > 0"):
         load_track_yaml(path)
 
@@ -303,9 +333,13 @@ def test_invalid_widths_refused(tmp_path: Path) -> None:
 def test_too_few_points_refused(tmp_path: Path) -> None:
     with pytest.raises(TrackError, match="at least 4 distinct points, got 3"):
         Track(np.array([[0, 0], [10, 0], [5, 8]]), 1.0, 1.0)
-    path = write_yaml(tmp_path, (
-        "asrl_track: 1\nwidth_m: {left: 1, right: 1}\npoints: [[0, 0], [10, 0], [5, 8], [0, 0]]\n"
-    ))
+    path = write_yaml(
+        tmp_path,
+        (
+            "asrl_track: 1\nwidth_m: {left: 1, right: 1}\n"
+            "points: [[0, 0], [10, 0], [5, 8], [0, 0]]\n"
+        ),
+    )
     with pytest.raises(TrackError, match=r"t\.yaml: .*got 3"):
         load_track_yaml(path)
 
@@ -320,14 +354,27 @@ def test_figure_eight_refused() -> None:
         track_from_spec(spec, source="eight.yaml")
 
 
+def stadium_points(straight: float, radius: float, step: float = 0.1) -> np.ndarray:
+    """Counter-clockwise stadium centred on the origin (legs along x at y = +-radius)."""
+    n_s, n_a = int(straight / step), int(math.pi * radius / step)
+    x = np.linspace(-straight / 2, straight / 2, n_s, endpoint=False)
+    a = np.linspace(-math.pi / 2, math.pi / 2, n_a, endpoint=False)
+    return np.vstack(
+        [
+            np.column_stack([x, -radius + 0 * x]),
+            np.column_stack([straight / 2 + radius * np.cos(a), radius * np.sin(a)]),
+            np.column_stack([-x, radius + 0 * x]),
+            np.column_stack([-straight / 2 - radius * np.cos(a), -radius * np.sin(a)]),
+        ]
+    )
+
+
 def test_overlapping_and_folding_tracks_refused() -> None:
-    spec = stadium_spec(20.0, 1.5, 1.0)  # legs 3 m apart; the inner (left) sides face each other
-    spec["width_ramp_m"] = 2.0
-    for i in (0, 2, 4):  # narrow in the hairpins, 1.6 m on the left along the legs: overlap
-        spec["segments"][i]["straight"]["width_m"] = {"left": 1.6, "right": 1.0}
-    spec["segments"][1]["arc"]["width_m"] = spec["segments"][3]["arc"]["width_m"] = {"total": 1.6}
+    xy = stadium_points(20.0, 1.5)  # legs 3 m apart, their inner (left) sides face each other
+    w_left = np.where(np.abs(xy[:, 0]) < 8.0, 1.6, 0.8)  # 1.6 m along the legs: they overlap
     with pytest.raises(TrackError, match="boundaries intersect|left boundary crosses itself"):
-        track_from_spec(spec)
+        Track(xy, w_left, 1.0)
+    Track(xy, np.minimum(w_left, 1.4), 1.0)  # 0.2 m gap between the legs: fine
     with pytest.raises(TrackError, match=r"radius of curvature .* smaller than the left"):
         track_from_spec(stadium_spec(20.0, 3.0, 3.2))
 
@@ -345,20 +392,34 @@ def test_yaml_errors_name_file_key_and_line(tmp_path: Path) -> None:
     )
     assert load_track_yaml(write_yaml(tmp_path, text, "ok.yaml")).name == "ok"
     cases = {
-        "radius": (r"x\.yaml:6:\d+: segments\[1\]\.arc\.radius_m: must be > 0, got -8",
-                   "radius_m: 8, angle_deg: 180, direction: left}\n  - straight",
-                   "radius_m: -8, angle_deg: 180, direction: left}\n  - straight"),
-        "direction": (r"x\.yaml:8:\d+: segments\[3\]\.arc\.direction: must be one of",
-                      "direction: left}\n", "direction: up}\n"),
-        "key": (r"segments\[0\]\.straight: unknown key 'length'", "length_m: 20}\n  - arc",
-                "length: 20}\n  - arc"),
-        "type": (r"segments\[1\]: unknown segment type 'spiral'", "  - arc: {radius_m: 8, angle",
-                 "  - spiral: {radius_m: 8, angle"),
+        "radius": (
+            r"x\.yaml:6:\d+: segments\[1\]\.arc\.radius_m: must be > 0, got -8",
+            "radius_m: 8, angle_deg: 180, direction: left}\n  - straight",
+            "radius_m: -8, angle_deg: 180, direction: left}\n  - straight",
+        ),
+        "direction": (
+            r"x\.yaml:8:\d+: segments\[3\]\.arc\.direction: must be one of",
+            "direction: left}\n",
+            "direction: up}\n",
+        ),
+        "key": (
+            r"segments\[0\]\.straight: unknown key 'length'",
+            "length_m: 20}\n  - arc",
+            "length: 20}\n  - arc",
+        ),
+        "type": (
+            r"segments\[1\]: unknown segment type 'spiral'",
+            "  - arc: {radius_m: 8, angle",
+            "  - spiral: {radius_m: 8, angle",
+        ),
         "number": (r"start\.y_m: must be a number, got 'zero'", "y_m: 0", "y_m: zero"),
     }
     for label, (pattern, old, new) in cases.items():
-        broken = text.replace(old, new, 1) if label != "direction" else text[::-1].replace(
-            old[::-1], new[::-1], 1)[::-1]
+        broken = (
+            text.replace(old, new, 1)
+            if label != "direction"
+            else text[::-1].replace(old[::-1], new[::-1], 1)[::-1]
+        )
         assert broken != text, label
         with pytest.raises(TrackError, match=pattern):
             load_track_yaml(write_yaml(tmp_path, broken, "x.yaml"))
@@ -430,7 +491,9 @@ def test_raceline_on_general_track(general: Track) -> None:
     assert np.all(line.info["alpha"] >= lower - 1e-9) and np.all(line.info["alpha"] <= upper + 1e-9)
     wl, wr = general.widths(line.s_track)  # bounds hold at the nodes; the spline between them
     assert np.all(line.ey <= wl - margin + 0.01) and np.all(line.ey >= -(wr - margin) - 0.01)
-    assert np.any(np.isclose(line.info["alpha"], upper)) and np.any(np.isclose(line.info["alpha"], lower))
+    assert np.any(np.isclose(line.info["alpha"], upper)) and np.any(
+        np.isclose(line.info["alpha"], lower)
+    )
     assert line.v.max() <= 8.0 + 1e-9 and line.v.min() > 3.0
     assert np.all(line.v <= np.sqrt(5.0 / np.maximum(np.abs(line.curvature), 1e-9)) + 1e-6)
     assert np.all(line.a <= 3.0 + 1e-6) and np.all(line.a >= -5.0 - 1e-6)
@@ -462,7 +525,9 @@ def test_velocity_profile_limits_and_seam() -> None:
 # ---------------------------------------------------------------------------- plotting
 def test_plot_track_writes_png(tmp_path: Path, shipped: dict[str, Track]) -> None:
     track = shipped["oval"]
-    out = plot_track(track, tmp_path / "sub" / "oval.png", raceline=min_curvature_raceline(track, 0.3))
+    out = plot_track(
+        track, tmp_path / "sub" / "oval.png", raceline=min_curvature_raceline(track, 0.3)
+    )
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     assert plot_track(track, tmp_path / "plain.png").stat().st_size > 10_000

@@ -1,62 +1,54 @@
-"""Linear MPC towards a target state, solved for many agents at once in closed form.
+"""Linear MPC towards a target state, built symbolically from the scenario's casadi model.
 
 Each agent's model is linearised at its current state (A, B and an offset c, frozen over the
 horizon, as the authors' MPC freezes A, B at the current velocity), and the finite-horizon cost
     sum_{k=1..N} (x_k - x_goal)' Q (x_k - x_goal) + sum_{k=0..N-1} u_k' R u_k
-is minimised over the stacked inputs U by one batched linear solve. The input bounds are then
-applied by saturation. This drops the authors' state and input constraints from the QP (the
-robots' QPs are tiny and this form is exact for the unconstrained problem); the result is a
-nominal, potentially unsafe action, which is what the safety filter is there to correct.
+is minimised exactly by a backward Riccati recursion with the affine term. The whole
+computation is one casadi Function (compiled to C once), evaluated for all agents in one call.
+It drops the authors' state and input constraints from the problem; the first input is then
+saturated at the bounds. The result is a nominal, potentially unsafe action — what the safety
+filter is there to correct.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import casadi as ca
+
+from asrl_cli.model.dynamics import CompiledModel
 
 
-def lq_mpc_first_input(
-    x0: np.ndarray,
-    x_lin_next: np.ndarray,
-    a: np.ndarray,
-    b: np.ndarray,
-    x_goal: np.ndarray,
-    q_diag: np.ndarray,
-    r: float,
-    horizon: int,
-) -> np.ndarray:
-    """First input of the unconstrained LQ-MPC for n agents.
+def build_lq_mpc(model: CompiledModel, horizon: int) -> ca.Function:
+    """(x0, x_goal, theta, q_diag, r) -> u0 for one agent; batch it with NativeFunction.
 
-    :param x0: current states (n, nx).
-    :param x_lin_next: model step at (x0, u=0), (n, nx): fixes the affine offset c.
-    :param a: state jacobians (n, nx, nx). :param b: input jacobians (n, nx, nu).
-    :param x_goal: target states (n, nx). :param q_diag: diagonal of Q (nx,).
-    :param r: input weight (R = r I). :param horizon: N.
-    :return: u_0 for every agent, (n, nu), before saturation.
+    :param model: the compiled dynamics (its step function is linearised symbolically).
+    :param horizon: N, the number of predicted steps.
     """
-    n, nx = x0.shape
-    nu = b.shape[2]
-    c = x_lin_next - np.einsum("nij,nj->ni", a, x0)  # x+ = A x + B u + c around u = 0
-    # Powers A^k and free response x_k = A^k x0 + sum_{i<k} A^i c.
-    a_pow = np.empty((horizon + 1, n, nx, nx))
-    a_pow[0] = np.eye(nx)
-    for k in range(1, horizon + 1):
-        a_pow[k] = a_pow[k - 1] @ a
-    free = np.empty((horizon, n, nx))
-    x, drift = x0, np.zeros_like(x0)
-    for k in range(horizon):
-        drift = np.einsum("nij,nj->ni", a, drift) + c
-        free[k] = np.einsum("nij,nj->ni", a_pow[k + 1], x0) + drift
-        x = free[k]
-    # Gamma[k, j] = A^(k-j) B for j <= k: effect of u_j on x_{k+1}.
-    ab = np.einsum("knij,njm->knim", a_pow[:horizon], b)  # (N, n, nx, nu)
-    k_idx, j_idx = np.meshgrid(np.arange(horizon), np.arange(horizon), indexing="ij")
-    lag = np.clip(k_idx - j_idx, 0, None)
-    blocks = ab[lag] * (k_idx >= j_idx)[:, :, None, None, None]  # (N, N, n, nx, nu)
-    gamma = blocks.transpose(2, 0, 3, 1, 4).reshape(n, horizon * nx, horizon * nu)
-    q_bar = np.tile(q_diag, horizon)
-    err = (free - x_goal[None]).transpose(1, 0, 2).reshape(n, horizon * nx)
-    gq = gamma * q_bar[None, :, None]
-    hess = np.einsum("nki,nkj->nij", gamma, gq) + r * np.eye(horizon * nu)
-    grad = np.einsum("nki,nk->ni", gq, err)
-    u = -np.linalg.solve(hess, grad[..., None])[..., 0]
-    return u[:, :nu]
+    nx, nu = model.nx, model.nu
+    x0 = ca.SX.sym("x0", nx)
+    goal = ca.SX.sym("goal", nx)
+    theta = ca.SX.sym("theta", len(model.param_names))
+    q_diag = ca.SX.sym("q", nx)
+    r = ca.SX.sym("r")
+    u_lin = ca.SX.sym("u_lin", nu)
+    step = model.step_fn(x0, u_lin, theta)
+    u_zero = ca.SX.zeros(nu)
+    x_next = ca.substitute(step, u_lin, u_zero)
+    a = ca.substitute(ca.jacobian(step, x0), u_lin, u_zero)
+    b = ca.substitute(ca.jacobian(step, u_lin), u_lin, u_zero)
+    c = x_next - a @ x0  # x+ = A x + B u + c around (x0, u = 0)
+    q = ca.diag(q_diag)
+    rr = r * ca.SX.eye(nu)
+    # Value V_k(x) = x' P x + 2 p' x; at the end, the stage cost of x_N.
+    p_mat, p_vec = q, -q @ goal
+    for _ in range(horizon - 1):
+        s = rr + b.T @ p_mat @ b
+        w = p_mat @ c + p_vec  # gradient of V_{k+1} at the affine offset
+        k_fb = ca.solve(s, b.T @ p_mat @ a)
+        # Closed-loop update; the k_ff terms of the linear part cancel (K' S k = A' P B k).
+        p_vec = -q @ goal + (a - b @ k_fb).T @ w
+        p_mat = q + a.T @ p_mat @ (a - b @ k_fb)
+    s = rr + b.T @ p_mat @ b
+    u0 = -ca.solve(s, b.T @ (p_mat @ (a @ x0 + c) + p_vec))
+    return ca.Function("lq_mpc", [x0, goal, theta, q_diag, r], [u0],
+                       ["x0", "goal", "theta", "q", "r"], ["u0"])
+

@@ -12,11 +12,12 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from asrl_cli.behaviours.mpc import lq_mpc_first_input
+from asrl_cli.behaviours.mpc import build_lq_mpc
 from asrl_cli.model.compile import CompiledScenario, sample
+from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gamma_from_action
 from asrl_cli.safety.filter import FilterResult, SafetyFilter
-from asrl_cli.safety.small_qp import project_batch
+from asrl_cli.safety.small_qp import build_projection
 from asrl_cli.worlds.navigation import spawn
 
 ROW_FEATURES = 7  # present, dx, dy, dvx, dvy, dgx, dgy
@@ -38,6 +39,10 @@ class Episode:
     barrier_params: dict[str, np.ndarray]  # per barrier name: (n, nb), row 0 the ego
     reactive: np.ndarray  # (n,) others that run a CBF filter
     start_distance: float
+    target: np.ndarray  # (n, nx) MPC target states: goal position, zero velocity
+    owners: np.ndarray  # reactive robots
+    pair_owner: np.ndarray  # (owner, other) pairs of the reactive robots' barrier rows
+    pair_other: np.ndarray
     steps: int = 0
     min_distance: float = np.inf
 
@@ -89,6 +94,24 @@ class NavigationEnv(gym.Env):
             max_iter=spec.safety.solver.max_iter, rho=spec.safety.solver.rho,
             polish=spec.safety.solver.polish,
         )
+        # Controllers compiled to C once (cached on disk across processes).
+        agents = spec.agents
+        self._mpc = {
+            role: NativeFunction(build_lq_mpc(self.model, getattr(agents, role).nominal.horizon))
+            for role in ("ego", "others")
+        }
+        self._mpc_weights = {
+            role: (np.asarray(getattr(agents, role).nominal.state_weights, dtype=float),
+                   np.array([getattr(agents, role).nominal.input_weight]))
+            for role in ("ego", "others")
+        }
+        self._others_rows = sum(
+            compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.others_plan.barriers
+        )
+        self._project = (
+            NativeFunction(build_projection(self.model.nu, self._others_rows))
+            if self._others_rows else None
+        )
         self.ep: Episode | None = None
         self.last_filter: FilterResult | None = None
         self.qp_solve_us: list[float] = []  # every ego QP solve time, for benchmarks
@@ -118,10 +141,16 @@ class NavigationEnv(gym.Env):
         barrier_params, reactive = self._draw_barrier_params(n, rng)
         self.filter.set_input_bounds(u_lo[0], u_hi[0])
         self.filter.reset()
+        target = np.zeros_like(x)
+        target[:, self._p] = goals
+        owners = np.flatnonzero(reactive)
+        pair_owner = np.repeat(owners, n - 1)
+        pair_other = np.array([j for i in owners for j in range(n) if j != i], dtype=int)
         self.ep = Episode(
             n=n, x=x, goals=goals, theta=theta, theta_filter=theta_filter, u_lo=u_lo, u_hi=u_hi,
             x_lo=x_lo, x_hi=x_hi, barrier_params=barrier_params, reactive=reactive,
-            start_distance=float(np.linalg.norm(goals[0] - starts[0])),
+            start_distance=float(np.linalg.norm(goals[0] - starts[0])), target=target,
+            owners=owners, pair_owner=pair_owner, pair_other=pair_other,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
         self.last_filter = None
@@ -207,73 +236,67 @@ class NavigationEnv(gym.Env):
 
     def _nominal(self, waypoint) -> np.ndarray:
         """MPC inputs of every robot, before any safety filter."""
-        ep, model, spec = self.ep, self.model, self.compiled.spec
-        x_next, a, b = model.linearize_batch(ep.x, np.zeros((ep.n, model.nu)), ep.theta)
-        target = np.zeros_like(ep.x)
-        target[:, self._p] = ep.goals
+        ep, spec = self.ep, self.compiled.spec
+        target = ep.target
         if waypoint is not None:
-            target[0, self._p] = ep.x[0, self._p] + waypoint * spec.agents.ego.nominal.waypoint_range_m
-        u = np.empty((ep.n, model.nu))
-        for rows, nominal in ((slice(0, 1), spec.agents.ego.nominal),
-                              (slice(1, ep.n), spec.agents.others.nominal)):
-            u[rows] = lq_mpc_first_input(
-                ep.x[rows], x_next[rows], a[rows], b[rows], target[rows],
-                np.asarray(nominal.state_weights), nominal.input_weight, nominal.horizon,
-            )
+            target[0, self._p] = (ep.x[0, self._p]
+                                  + waypoint * spec.agents.ego.nominal.waypoint_range_m)
+        u = np.empty((ep.n, self.model.nu))
+        for role, rows in (("ego", slice(0, 1)), ("others", slice(1, ep.n))):
+            q, r = self._mpc_weights[role]
+            u[rows] = self._mpc[role].batch(ep.x[rows], target[rows], ep.theta[rows], q, r)[0]
         return np.clip(u, ep.u_lo, ep.u_hi)
 
     def _filter_others(self, u_nom: np.ndarray) -> np.ndarray:
-        """Reactive robots project their MPC input with their own CBF (fixed gamma)."""
+        """Reactive robots project their MPC input with their own CBF (fixed gamma): one exact
+        2-D projection per robot, all in one compiled call."""
         ep, plan = self.ep, self.compiled.others_plan
         u = u_nom.copy()
-        owners = np.flatnonzero(ep.reactive)
-        if owners.size == 0:
+        owners = ep.owners
+        if owners.size == 0 or self._project is None:
             return u
-        n, m = ep.n, ep.n - 1
-        owner_idx = np.repeat(owners, m)
-        other_idx = np.array([j for i in owners for j in range(n) if j != i])
-        g_rows, b_rows = [], []
+        nu, m = self.model.nu, self._others_rows
+        g_rows = np.zeros((owners.size, m, nu))
+        b_rows = np.zeros((owners.size, m))
+        used = np.zeros((owners.size, m))
+        col = 0
         for b in plan.barriers:
+            width = self.compiled.max_agents - 1 if b.pairwise else 1
+            own, oth = ep.pair_owner, ep.pair_other
             params = ep.barrier_params[b.name]
-            h, h_next, grad = b.rows_batch(
-                ep.x[owner_idx], u_nom[owner_idx], ep.x[other_idx], params[owner_idx],
-                ep.theta[owner_idx], ep.theta[other_idx],
-            )
-            rhs = (1 - plan.gamma) * h - (h_next - np.einsum("ri,ri->r", grad, u_nom[owner_idx]))
-            g_rows.append(grad.reshape(owners.size, m, -1))
-            b_rows.append(rhs.reshape(owners.size, m))
-        sol, _ = project_batch(
-            u_nom[owners], np.concatenate(g_rows, axis=1), np.concatenate(b_rows, axis=1),
-            ep.u_lo[owners], ep.u_hi[owners],
-        )
+            h, h_next, grad = b.rows_batch(ep.x[own], u_nom[own], ep.x[oth], params[own],
+                                           ep.theta[own], ep.theta[oth])
+            rhs = (1 - plan.gamma) * h - (h_next - np.einsum("ri,ri->r", grad, u_nom[own]))
+            k = ep.n - 1
+            g_rows[:, col:col + k] = grad.reshape(owners.size, k, nu)
+            b_rows[:, col:col + k] = rhs.reshape(owners.size, k)
+            used[:, col:col + k] = 1.0
+            col += width
+        sol, _ = self._project.batch(u_nom[owners], g_rows.reshape(owners.size, m * nu), b_rows,
+                                     used, ep.u_lo[owners], ep.u_hi[owners])
         u[owners] = sol
         return u
 
     def _filter_ego(self, u_nom: np.ndarray, gamma: np.ndarray) -> FilterResult:
         ep, plan = self.ep, self.compiled.ego_plan
-        others = np.arange(1, ep.n)
-        hs, hns, grads, actives = [], [], [], []
+        n_rows = self.filter.nr
+        h, h_next = np.zeros(n_rows), np.zeros(n_rows)
+        grad = np.zeros((n_rows, self.model.nu))
+        active = np.zeros(n_rows, dtype=bool)
+        start = 0
         for b, rows in zip(plan.barriers, self._rows_per_barrier):
             params = ep.barrier_params[b.name]
-            k = others.size if b.pairwise else 1
-            xo = ep.x[others] if b.pairwise else ep.x[:1]
-            h, hn, g = b.rows_batch(
-                np.repeat(ep.x[:1], k, 0), np.repeat(u_nom[None], k, 0), xo,
-                np.repeat(params[:1], k, 0), np.repeat(ep.theta_filter[None], k, 0),
-                ep.theta[others] if b.pairwise else ep.theta[:1],
-            )
-            pad = rows - k
-            hs.append(np.pad(h, (0, pad)))
-            hns.append(np.pad(hn, (0, pad)))
-            grads.append(np.pad(g, ((0, pad), (0, 0))))
-            actives.append(np.arange(rows) < k)
+            k = ep.n - 1 if b.pairwise else 1
+            others = slice(1, ep.n) if b.pairwise else slice(0, 1)
+            sl = slice(start, start + k)
+            h[sl], h_next[sl], grad[sl] = b.rows_batch(
+                ep.x[0], u_nom, ep.x[others], params[0], ep.theta_filter, ep.theta[others])
+            active[sl] = True
+            start += rows
         fallback = None
         if self.compiled.fallback_fn is not None:
-            fallback = np.asarray(self.compiled.fallback_fn(ep.x[0], ep.theta[0])).ravel()
-        res = self.filter.solve(
-            u_nom, np.concatenate(hs), np.concatenate(hns), np.concatenate(grads),
-            np.concatenate(actives), gamma, fallback=fallback,
-        )
+            fallback = lambda: self.compiled.fallback_fn(ep.x[0], ep.theta[0]).full().ravel()  # noqa: E731
+        res = self.filter.solve(u_nom, h, h_next, grad, active, gamma, fallback=fallback)
         self.qp_solve_us.append(res.solve_us)
         self.last_filter = res
         return res

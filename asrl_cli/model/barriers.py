@@ -9,13 +9,14 @@ constraint  h(x+) - h(x) >= -gamma h(x)  is the paper's discrete CBF condition (
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
+from asrl_cli.model.native import NativeFunction
 from asrl_cli.scenario.expressions import Namespace
 from asrl_cli.scenario.schema import Barrier
 
@@ -46,23 +47,23 @@ class CompiledBarrier:
             theta[self.param_names.index(key)] = value
         return theta
 
-    @cache
-    def _mapped(self, which: str, n: int) -> ca.Function:
-        return getattr(self, which).map(n)
+    @cached_property
+    def native_rows(self) -> NativeFunction:
+        return NativeFunction(self.row_fn)
+
+    @cached_property
+    def native_values(self) -> NativeFunction:
+        return NativeFunction(self.value_fn)
 
     def rows_batch(self, x_ego, u_nom, x_other, theta_b, theta_ego, theta_other):
-        """Evaluate n (ego, other) pairs at once; arrays are (n, dim). Returns h (n,),
-        h_next at u_nom (n,), gradient (n, nu)."""
-        n = x_ego.shape[0]
-        fn = self._mapped("row_fn", n)
-        h, hn, g = fn(x_ego.T, u_nom.T, x_other.T, theta_b.T, theta_ego.T, theta_other.T)
-        # Non-differentiable points (norm at 0) give 0/0 in casadi: use the zero subgradient.
-        grad = np.nan_to_num(np.asarray(g).reshape(-1, n).T)
-        return np.asarray(h).ravel(), np.asarray(hn).ravel(), grad
+        """Evaluate n (ego, other) pairs at once; arrays are (n, dim) (or 1-D: shared by all).
+        Returns h (n,), h_next at u_nom (n,), gradient of h_next in u (n, nu)."""
+        h, h_next, grad = self.native_rows.batch(x_ego, u_nom, x_other, theta_b, theta_ego,
+                                                 theta_other)
+        return h[:, 0], h_next[:, 0], grad
 
     def values_batch(self, x_ego, x_other, theta_b) -> np.ndarray:
-        fn = self._mapped("value_fn", x_ego.shape[0])
-        return np.asarray(fn(x_ego.T, x_other.T, theta_b.T)).ravel()
+        return self.native_values.batch(x_ego, x_other, theta_b)[0][:, 0]
 
 
 def agent_namespace(model: CompiledModel, x: ca.SX) -> dict[str, ca.SX]:

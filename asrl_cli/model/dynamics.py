@@ -9,13 +9,14 @@ Batched evaluation over agents goes through `Function.map`, cached per batch siz
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cached_property
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from asrl_cli.model.context import CompileContext
+from asrl_cli.model.native import NativeFunction
 from asrl_cli.scenario.expressions import Namespace
 from asrl_cli.scenario.loader import load_document, validate
 from asrl_cli.scenario.schema import DynamicsModel, DynamicsRef
@@ -48,6 +49,7 @@ class Layout:
 @dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
 class CompiledModel:
     """A discrete-time model x+ = F(x, u, theta) with bounds that may depend on theta."""
+    # (linearisations for controllers are built from step_fn where they are needed: mpc.py)
 
     name: str
     state: Layout
@@ -57,7 +59,6 @@ class CompiledModel:
     dt_s: float
     integrator: str
     step_fn: ca.Function  # (x, u, theta) -> x+
-    linearize_fn: ca.Function  # (x, u, theta) -> (x+, A, B)
     bounds_fn: ca.Function  # theta -> (x_lo, x_hi, u_lo, u_hi)
     ode_text: dict[str, str] = field(default_factory=dict)
 
@@ -80,24 +81,14 @@ class CompiledModel:
             theta[self.param_names.index(key)] = value
         return theta
 
-    @cache
-    def _mapped(self, which: str, n: int) -> ca.Function:
-        return getattr(self, which).map(n)
+    @cached_property
+    def native_step(self) -> NativeFunction:
+        """The step function compiled to C, evaluated for a batch of agents per call."""
+        return NativeFunction(self.step_fn)
 
     def step_batch(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Step n agents at once: x (n, nx), u (n, nu), theta (n, np) -> (n, nx)."""
-        fn = self._mapped("step_fn", x.shape[0])
-        return np.asarray(fn(x.T, u.T, theta.T)).T
-
-    def linearize_batch(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray):
-        """x+ (n, nx), A (n, nx, nx), B (n, nx, nu) for n agents at once."""
-        n = x.shape[0]
-        fn = self._mapped("linearize_fn", n)
-        xn, a, b = fn(x.T, u.T, theta.T)
-        a = np.asarray(a).reshape(self.nx, n, self.nx).transpose(1, 0, 2)
-        b = np.asarray(b).reshape(self.nx, n, self.nu).transpose(1, 0, 2)
-        # norm(v) has no derivative at v = 0 (casadi gives 0/0); zero is a valid subgradient.
-        return np.asarray(xn).T, np.nan_to_num(a), np.nan_to_num(b)
+        return self.native_step.batch(x, u, theta)[0]
 
     def bounds(self, theta: np.ndarray) -> tuple[np.ndarray, ...]:
         """(x_lo, x_hi, u_lo, u_hi) for one parameter vector."""
@@ -167,11 +158,6 @@ def compile_model(
     f = ca.Function("f", [x, u, theta], [ca.vertcat(*parts)])
     x_next = _integrate(f, x, u, theta, dt_s, spec.integrator)
     step = ca.Function("step", [x, u, theta], [x_next], ["x", "u", "theta"], ["x_next"])
-    lin = ca.Function(
-        "linearize",
-        [x, u, theta],
-        [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
-    )
     bounds = ca.Function("bounds", [theta], list(bound_exprs))
     return CompiledModel(
         name=spec.name or "model",
@@ -182,7 +168,6 @@ def compile_model(
         dt_s=dt_s,
         integrator=spec.integrator,
         step_fn=step,
-        linearize_fn=lin,
         bounds_fn=bounds,
         ode_text={k: str(v) for k, v in spec.ode.items()},
     )

@@ -18,7 +18,8 @@ output writes only its structural nonzeros, so without that a jacobian's structu
 whatever the buffer held before.
 
 If gcc is missing, code generation or compilation fails, or ASRL_NATIVE=0, evaluation falls back
-to the casadi Function itself (`map(n)`, cached per n) with the same layout, and warns once.
+to the casadi Function itself (`map(n)`, cached per n) with the same layout, and warns once
+per kind of reason. The environment is read when a NativeFunction is made.
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ def _warn_once(kind: str, message: str) -> None:
     """One warning per kind of fallback per process: a batch loop must not flood the log."""
     if kind not in _warned:
         _warned.add(kind)
-        warnings.warn(message, RuntimeWarning, stacklevel=3)
+        warnings.warn(message, RuntimeWarning, stacklevel=4)  # the caller of NativeFunction()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -212,6 +213,7 @@ def _compile(source: str, target: Path) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(source)
+        os.chmod(c_tmp, 0o644)  # mkstemp's 0600 would hide the kept source from other users
         cmd = [gcc, *CFLAGS, "-o", str(so_tmp), str(c_tmp), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S)
         if proc.returncode != 0:
@@ -360,7 +362,7 @@ class NativeFunction:
             path, seconds, self._lib, self._entry = load(generate_source(self.fn), self.cache_dir)
         except (NativeUnavailable, OSError, AttributeError) as err:
             self.fallback_reason = str(err) or type(err).__name__
-            kind = "disabled" if not native_enabled() else type(err).__name__
+            kind = self.fallback_reason.split(":")[0][:80]  # e.g. "gcc not found on PATH"
             _warn_once(kind, f"asrl native evaluation off, using casadi ({self.fallback_reason})")
             return
         self.library, self.compile_seconds = path, seconds

@@ -7,13 +7,17 @@
 Rows are the barrier constraints linearised in u at u_nom (exact when h(f(x, u)) is affine in
 u). The sparsity pattern is fixed at set-up for the largest neighbour count; unused rows are
 switched off by opening their bounds, so every step is an `update` + warm-started `solve`.
-With OD-CBF (Zeng et al. 2021) each gamma group gets a decision variable g, and the row becomes
-grad_r u + h_r g + s_r >= h_r - (h_next_r - grad_r u_nom): linear in (u, g) because h_r is known.
+With OD-CBF (Zeng et al. 2021) each gamma group gets a decision variable g in the gamma range,
+and the row becomes grad_r u + h_r g + s_r >= h_r - (h_next_r - grad_r u_nom): linear in (u, g)
+because h_r is known. The QP variable is d = sigma (g - g_nom) with sigma = sqrt(max(p, 1)),
+so p (g - g_nom)^2 has unit curvature in d whatever the penalty: a large p otherwise leaves
+ADMM badly conditioned and stopping at visibly suboptimal points.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,7 +83,9 @@ class SafetyFilter:
     def _setup(self, eps_abs: float, eps_rel: float, max_iter: int, rho: float, polish: bool):
         nu, ng, nr = self.nu, self.n_gvars, self.nr
         nz = nu + ng + nr
-        p_diag = np.concatenate([2 * self.w, np.full(ng, 2 * self.decay_penalty), np.zeros(nr)])
+        self.sigma = float(np.sqrt(max(self.decay_penalty, 1.0)))
+        d_curv = 2 * self.decay_penalty / self.sigma**2
+        p_diag = np.concatenate([2 * self.w, np.full(ng, d_curv), np.zeros(nr)])
         # Barrier rows: dense in u, one entry for the row's gamma variable, one for its slack.
         rows, cols = [], []
         for r in range(nr):
@@ -99,12 +105,12 @@ class SafetyFilter:
         a.data = np.ones_like(a.data)
         self._lower = np.concatenate([np.full(nr, -np.inf), np.full(nz, -np.inf)])
         self._upper = np.full(self.n_con, np.inf)
-        lo, hi = self.gamma_range
-        self._lower[nr + nu : nr + nu + ng] = lo
-        self._upper[nr + nu : nr + nu + ng] = hi
-        self._lower[nr + nu + ng :] = 0.0  # slacks
+        self._lower[nr + nu + ng :] = 0.0  # slacks (the OD-CBF d bounds are set per solve)
         q = np.concatenate([np.zeros(nu + ng), np.full(nr, self.slack_penalty)])
         self._q = q
+        per_row = nu + (1 if ng else 0) + 1
+        self._barrier_block = self._triplet_values[: nr * per_row].reshape(nr, per_row)
+        self._u_lo, self._u_hi = np.full(nu, -np.inf), np.full(nu, np.inf)
         self.solver = osqp.OSQP()
         self.solver.setup(
             sp.diags(p_diag, format="csc"), q, a, self._lower, self._upper,
@@ -122,6 +128,8 @@ class SafetyFilter:
         """Input bounds may differ per episode (sampled params); set them at reset."""
         s = slice(self.nr, self.nr + self.nu)
         self._lower[s], self._upper[s] = u_lo, u_hi
+        self._u_lo, self._u_hi = self._lower[s].copy(), self._upper[s].copy()
+        self.solver.update(l=self._lower, u=self._upper)
 
     def solve(
         self,
@@ -131,79 +139,78 @@ class SafetyFilter:
         grad: np.ndarray,
         active: np.ndarray,
         gamma: np.ndarray,
-        fallback: np.ndarray | None = None,
+        fallback: Callable[[], np.ndarray] | None = None,
     ) -> FilterResult:
-        """Project u_nom. Rows r with active[r] False are ignored. `gamma` is per group: the
-        fixed or adaptive value, or the nominal value for OD-CBF."""
-        nu, nr = self.nu, self.nr
-        u_lo, u_hi = self._lower[nr : nr + nu], self._upper[nr : nr + nu]
-        u_ref = np.clip(u_nom, u_lo, u_hi)
+        """Project u_nom. Rows r with active[r] False are ignored (their data must be finite,
+        e.g. zero). `gamma` is per group: the fixed or adaptive value, or the nominal value for
+        OD-CBF. `fallback` gives the brake input, evaluated only when it is needed."""
+        nu, nr, ng = self.nu, self.nr, self.n_gvars
+        u_lo, u_hi = self._u_lo, self._u_hi
+        u_nom = np.asarray(u_nom, dtype=float)
+        u_ref = np.minimum(np.maximum(u_nom, u_lo), u_hi)
         gamma = np.asarray(gamma, dtype=float)
-        g_row = gamma[self.row_group]
-        if not (np.all(np.isfinite(h[active])) and np.all(np.isfinite(h_next[active]))
-                and np.all(np.isfinite(grad[active])) and np.all(np.isfinite(u_ref))):
+        on = active.astype(float)
+        if not np.isfinite(h.sum() + h_next.sum() + grad.sum() + u_ref.sum()):
             # A NaN must never reach osqp (it would corrupt the workspace): treat as a failure.
             return self._failed(u_ref, h, active, gamma, fallback, "non-finite barrier data")
-        h = np.where(active, h, 0.0)
-        h_next = np.where(active, h_next, 0.0)
-        grad = np.where(active[:, None], grad, 0.0)
-        offset = h_next - grad @ u_ref  # linearisation at the (clipped) nominal input
+        h = h * on
+        grad = grad * on[:, None]
+        offset = h_next * on - grad @ u_ref  # linearisation at the (clipped) nominal input
         # Rows are scaled to unit gradient norm every step (osqp's own scaling is fixed at
-        # set-up): the slack is then measured in the same units for every row, and its L1 price
-        # rho becomes rho * |grad| for the scaled slack s' = s / |grad|.
-        norm = np.maximum(np.linalg.norm(grad, axis=1), 1e-9)
-        grad, h_s, offset = grad / norm[:, None], h / norm, offset / norm
+        # set-up): every slack is then a violation in input units, priced by slack_penalty.
+        norm = np.sqrt(np.einsum("ri,ri->r", grad, grad))
+        np.maximum(norm, 1e-9, out=norm)
+        inv = 1.0 / norm
+        h_s, offset = h * inv, offset * inv
         # Barrier triplets come first, row by row: [grad (nu), h (OD-CBF only), 1 (slack)].
-        values = self._triplet_values
-        per_row = nu + (1 if self.n_gvars else 0) + 1
-        block = values[: nr * per_row].reshape(nr, per_row)
-        block[:, :nu] = grad
-        if self.n_gvars:
-            block[:, nu] = h_s
-        self.solver.update(Ax=values[self._csc_to_triplet])
-        lower = self._lower.copy()
-        if self.n_gvars:
-            lower[:nr] = np.where(active, h_s - offset, -np.inf)
-        else:
-            lower[:nr] = np.where(active, (1.0 - g_row) * h_s - offset, -np.inf)
-        q = self._q.copy()
-        q[nu + self.n_gvars :] = self.slack_penalty
-        q[:nu] = -2 * self.w * np.asarray(u_nom, dtype=float)
-        if self.n_gvars:
-            q[nu : nu + self.n_gvars] = -2 * self.decay_penalty * gamma
-        self.solver.update(q=q, l=lower, u=self._upper)
+        block = self._barrier_block
+        block[:, :nu] = grad * inv[:, None]
+        lower = self._lower
+        rhs = (1.0 - gamma[self.row_group]) * h_s - offset
+        lower[:nr] = np.where(active, rhs, -np.inf)
+        upper = self._upper
+        if ng:  # d = sigma (g - g_nom) within sigma ([g_lo, g_hi] - g_nom)
+            block[:, nu] = h_s / self.sigma
+            lo, hi = self.gamma_range
+            box = slice(nr + nu, nr + nu + ng)
+            lower[box] = self.sigma * (lo - gamma)
+            upper[box] = self.sigma * (hi - gamma)
+        q = self._q
+        q[:nu] = -2 * self.w * u_nom
+        self.solver.update(q=q, l=lower, u=upper, Ax=self._triplet_values[self._csc_to_triplet])
         t0 = time.perf_counter()
         res = self.solver.solve(raise_error=False)
         solve_us = (time.perf_counter() - t0) * 1e6
-        status = res.info.status_val
-        ok = status in SOLVED and res.x is not None and np.all(np.isfinite(res.x))
+        z = res.x
+        ok = res.info.status_val in SOLVED and z is not None and np.isfinite(z.sum())
         if ok:
-            z = res.x
-            u_qp = np.clip(z[:nu], u_lo, u_hi)
-            slack = np.where(active, np.maximum(z[nu + self.n_gvars :], 0.0) * norm, 0.0)
-            g_used = z[nu : nu + self.n_gvars] if self.n_gvars else gamma
+            u_qp = np.minimum(np.maximum(z[:nu], u_lo), u_hi)
+            slack = np.maximum(z[nu + ng :], 0.0) * norm * on
+            g_used = gamma + z[nu : nu + ng] / self.sigma if ng else gamma
+            infeasible = bool(np.any(slack > self.slack_tol * norm))
         else:
-            u_qp, slack, g_used = u_ref.copy(), np.zeros(nr), gamma
-        infeasible = (not ok) or bool(np.any(slack > self.slack_tol * norm))
-        use_fallback = infeasible and (self.policy == "brake" or not ok)
+            u_qp, slack, g_used, infeasible = u_ref, np.zeros(nr), gamma, True
         if infeasible and self.policy == "raise":
             raise InfeasibleSafetyError(
                 f"safety QP infeasible (status {res.info.status}, max slack {slack.max():.3g})"
             )
-        u = u_qp
-        if use_fallback:
-            u = np.zeros(nu) if fallback is None else np.clip(fallback, u_lo, u_hi)
+        use_fallback = infeasible and (self.policy == "brake" or not ok)
+        u = self._fallback_input(fallback) if use_fallback else u_qp
         return FilterResult(
-            u=u, u_qp=u_qp, slack=slack, gamma=np.asarray(g_used, float), status=res.info.status,
-            iterations=int(res.info.iter), solve_us=solve_us, infeasible=infeasible,
-            fallback=use_fallback, h=np.where(active, h, 0.0), active=np.asarray(active, bool),
+            u=u, u_qp=u_qp, slack=slack, gamma=np.array(g_used, dtype=float),
+            status=res.info.status, iterations=int(res.info.iter), solve_us=solve_us,
+            infeasible=infeasible, fallback=use_fallback, h=h, active=active,
         )
+
+    def _fallback_input(self, fallback: Callable[[], np.ndarray] | None) -> np.ndarray:
+        if fallback is None:
+            return np.zeros(self.nu)
+        return np.minimum(np.maximum(np.asarray(fallback(), dtype=float), self._u_lo), self._u_hi)
 
     def _failed(self, u_ref, h, active, gamma, fallback, status: str) -> FilterResult:
         if self.policy == "raise":
             raise InfeasibleSafetyError(f"safety QP could not be solved: {status}")
-        u_lo, u_hi = self._lower[self.nr : self.nr + self.nu], self._upper[self.nr : self.nr + self.nu]
-        u = np.zeros(self.nu) if fallback is None else np.clip(fallback, u_lo, u_hi)
+        u = self._fallback_input(fallback)
         return FilterResult(
             u=u, u_qp=u_ref.copy(), slack=np.zeros(self.nr), gamma=gamma, status=status,
             iterations=0, solve_us=0.0, infeasible=True, fallback=True,

@@ -1,75 +1,80 @@
-"""Exact projection QPs for many agents with one or two inputs, solved at once with numpy.
+"""Exact projection QPs for agents with one or two inputs, as one symbolic function.
 
-    minimise ||u - u0||^2  subject to  G u >= b,  lo <= u <= hi
+    minimise ||u - u0||^2  subject to  G u >= b (rows where `used`),  lo <= u <= hi
 
 In one or two dimensions the optimum is u0, or its projection on one constraint line, or the
 intersection of two constraint lines: enumerating these candidates and keeping the closest
-feasible one is exact, and it vectorises over agents. The other robots' CBF filters use this
-(one osqp call per robot per step would cost more than the whole simulation); the ego's filter
-is the osqp problem in `filter.py`, with slacks and diagnostics.
+feasible one is exact. The enumeration is a fixed casadi graph, compiled to C once and run for
+every reactive robot in one call (one osqp call per robot per step would cost more than the
+whole simulation). The ego's filter is the osqp problem in `filter.py`, with slacks and
+diagnostics; this one serves the other robots, as the authors' robots each run a CBF-QP.
+Where no input satisfies every row, the result minimises the largest violation among the
+candidates clipped into the bounds, and `feasible` is 0.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from itertools import combinations
+
+import casadi as ca
 
 FEAS_TOL = 1e-9
+BIG = 1e30
 
 
-def project_batch(
-    u0: np.ndarray, g: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the projection QP for n agents.
+def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
+    """(u0, G, b, used, lo, hi) -> (u, feasible).
 
-    :param u0: nominal inputs (n, nu), nu in {1, 2}.
-    :param g: constraint rows (n, m, nu); :param b: right-hand sides (n, m), -inf for unused rows.
-    :param lo: input lower bounds (n, nu); :param hi: upper bounds (n, nu).
-    :return: (u (n, nu), feasible (n,) bool). Where no input satisfies every row, u minimises
-        the largest row violation among the candidates, inside the bounds.
+    G is given flat and row by row (row i is G[i*n_inputs:(i+1)*n_inputs]), used is 1/0 per row.
     """
-    n, nu = u0.shape
-    if nu not in (1, 2):
-        raise ValueError(f"project_batch handles 1 or 2 inputs, got {nu}")
-    eye = np.broadcast_to(np.eye(nu), (n, nu, nu))
-    rows = np.concatenate([g, eye, -eye], axis=1)  # bounds as rows
-    rhs = np.concatenate([b, lo, -hi], axis=1)
-    m = rows.shape[1]
-    used = np.isfinite(rhs)
-    rhs_f = np.where(used, rhs, 0.0)
-    norm2 = np.einsum("nmi,nmi->nm", rows, rows)
-    cands = [u0[:, None, :]]
-    # Projection of u0 onto each constraint line.
-    viol = rhs_f - np.einsum("nmi,ni->nm", rows, u0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        step = np.where(used & (norm2 > 0), viol / norm2, np.nan)
-    cands.append(u0[:, None, :] + step[..., None] * rows)
-    if nu == 2:
-        i, j = np.triu_indices(m, k=1)
-        gi, gj = rows[:, i], rows[:, j]  # (n, p, 2)
-        det = gi[..., 0] * gj[..., 1] - gi[..., 1] * gj[..., 0]
-        bi, bj = rhs_f[:, i], rhs_f[:, j]
-        ok = used[:, i] & used[:, j] & (np.abs(det) > 1e-12)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = np.where(ok, (bi * gj[..., 1] - bj * gi[..., 1]) / det, np.nan)
-            y = np.where(ok, (gi[..., 0] * bj - gj[..., 0] * bi) / det, np.nan)
-        cands.append(np.stack([x, y], axis=-1))
-    cand = np.concatenate(cands, axis=1)  # (n, c, nu)
-    finite = np.all(np.isfinite(cand), axis=-1)
-    cand_safe = np.where(finite[..., None], cand, 0.0)
-    slack = rhs_f[:, None, :] - np.einsum("nmi,nci->ncm", rows, cand_safe)  # > 0 is violation
-    slack = np.where(used[:, None, :], slack, -np.inf)
-    scale = 1.0 + np.abs(rhs_f)[:, None, :]
-    feasible = finite & np.all(slack <= FEAS_TOL * scale, axis=-1)
-    dist = np.sum((cand_safe - u0[:, None, :]) ** 2, axis=-1)
-    best = np.argmin(np.where(feasible, dist, np.inf), axis=1)
-    any_feasible = feasible.any(axis=1)
-    u = cand_safe[np.arange(n), best]
-    if not any_feasible.all():
-        # Least-violation fallback: candidates clipped into the bounds, largest violation minimal.
-        clipped = np.clip(cand_safe, lo[:, None, :], hi[:, None, :])
-        worst = np.max(np.where(used[:, None, :], rhs_f[:, None, :]
-                                - np.einsum("nmi,nci->ncm", rows, clipped), -np.inf), axis=-1)
-        worst = np.where(finite, worst, np.inf)
-        pick = np.argmin(worst, axis=1)
-        u = np.where(any_feasible[:, None], u, clipped[np.arange(n), pick])
-    return u, any_feasible
+    if n_inputs not in (1, 2):
+        raise ValueError(f"exact projection handles 1 or 2 inputs, got {n_inputs}")
+    u0 = ca.SX.sym("u0", n_inputs)
+    g_in = ca.SX.sym("G", n_rows * n_inputs)
+    b_in = ca.SX.sym("b", n_rows)
+    used_in = ca.SX.sym("used", n_rows)
+    lo, hi = ca.SX.sym("lo", n_inputs), ca.SX.sym("hi", n_inputs)
+    eye = ca.SX.eye(n_inputs)
+    rows = ca.vertcat(ca.reshape(g_in, n_inputs, n_rows).T, eye, -eye)
+    rhs = ca.vertcat(b_in, lo, -hi)
+    used = ca.vertcat(used_in, ca.SX.ones(2 * n_inputs))
+    m = rows.shape[0]
+    g = [rows[i, :].T for i in range(m)]
+
+    candidates: list[tuple[ca.SX, ca.SX]] = [(u0, ca.SX(1))]  # (point, valid)
+    for i in range(m):
+        norm2 = ca.dot(g[i], g[i])
+        safe = ca.if_else(norm2 > 1e-12, norm2, 1)
+        point = u0 + (rhs[i] - ca.dot(g[i], u0)) / safe * g[i]
+        candidates.append((point, used[i] * (norm2 > 1e-12)))
+    if n_inputs == 2:
+        for i, j in combinations(range(m), 2):
+            det = g[i][0] * g[j][1] - g[i][1] * g[j][0]
+            ok = used[i] * used[j] * (ca.fabs(det) > 1e-12)
+            d = ca.if_else(ok, det, 1)
+            x = (rhs[i] * g[j][1] - rhs[j] * g[i][1]) / d
+            y = (g[i][0] * rhs[j] - g[j][0] * rhs[i]) / d
+            candidates.append((ca.vertcat(x, y), ok))
+
+    def worst_violation(point: ca.SX) -> ca.SX:
+        v = [ca.if_else(used[r], rhs[r] - ca.dot(g[r], point) - FEAS_TOL * (1 + ca.fabs(rhs[r])),
+                        -BIG) for r in range(m)]
+        return ca.mmax(ca.vertcat(*v))
+
+    best_u, best_score = u0, ca.SX(BIG)
+    fb_u, fb_score = ca.fmin(ca.fmax(u0, lo), hi), ca.SX(BIG)
+    for point, valid in candidates:
+        feasible = valid * (worst_violation(point) <= 0)
+        score = ca.if_else(feasible, ca.sumsqr(point - u0), BIG)
+        better = score < best_score
+        best_u = ca.if_else(better, point, best_u)
+        best_score = ca.if_else(better, score, best_score)
+        clipped = ca.fmin(ca.fmax(point, lo), hi)
+        worst = ca.if_else(valid, worst_violation(clipped), BIG)
+        less = worst < fb_score
+        fb_u = ca.if_else(less, clipped, fb_u)
+        fb_score = ca.if_else(less, worst, fb_score)
+    any_feasible = best_score < BIG
+    u = ca.if_else(any_feasible, best_u, fb_u)
+    return ca.Function("project", [u0, g_in, b_in, used_in, lo, hi], [u, any_feasible],
+                       ["u0", "G", "b", "used", "lo", "hi"], ["u", "feasible"])

@@ -154,7 +154,12 @@ def _elementwise(name: str, fn: Callable[..., ca.SX]) -> Callable[[list[ca.SX]],
 
 def _norm(args: list[ca.SX]) -> ca.SX:
     (v,) = args
-    return ca.fabs(v) if _is_scalar(v) else ca.norm_2(v)
+    if _is_scalar(v):
+        return ca.fabs(v)
+    # Not casadi's norm_2: its derivative at v = 0 is 0/0 = NaN, which poisons every jacobian
+    # (MPC linearisations at rest, barrier rows at contact). This form has the 0 subgradient.
+    squared = ca.sumsqr(v)
+    return ca.if_else(squared > 0, ca.sqrt(squared), 0)
 
 
 def _dot(args: list[ca.SX]) -> ca.SX:
@@ -193,7 +198,10 @@ FUNCTIONS: dict[str, FunctionSpec] = {
         ),
         _function("tanh(x)", "Hyperbolic tangent, elementwise.", _unary(ca.tanh)),
         _function("sign(x)", "-1, 0 or 1 by the sign of x, elementwise.", _unary(ca.sign)),
-        _function("norm(v)", "Euclidean length of a vector (abs(x) for a scalar).", _norm),
+        _function(
+            "norm(v)", "Euclidean length of a vector (abs(x) for a scalar); its derivative at 0 is 0.",
+            _norm,
+        ),
         _function("dot(a, b)", "Inner product of two vectors of equal length.", _dot),
         _function("clip(x, lo, hi)", "x limited to the interval [lo, hi], elementwise.", _clip),
         _function(

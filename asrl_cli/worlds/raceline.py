@@ -84,11 +84,15 @@ class Raceline:
         s = spline.input_s
         zeros = np.zeros(len(pts))
         return cls(
-            s=s, x=pts[:, 0].copy(), y=pts[:, 1].copy(),
-            heading=spline.heading(s), curvature=spline.curvature(s),
+            s=s,
+            x=pts[:, 0].copy(),
+            y=pts[:, 1].copy(),
+            heading=spline.heading(s),
+            curvature=spline.curvature(s),
             v=zeros if v is None else np.asarray(v, dtype=float),
             a=zeros.copy() if a is None else np.asarray(a, dtype=float),
-            length=spline.length, **extra,
+            length=spline.length,
+            **extra,
         )
 
     def velocity_at(self, s: ArrayLike) -> FloatArray:
@@ -137,17 +141,20 @@ def _curvature_jacobian(
     cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
     kappa = cross / sq**1.5
     # Partial derivatives of kappa w.r.t. the components of d1 and d2.
-    g1 = np.column_stack([d2[:, 1], -d2[:, 0]]) / sq[:, None] ** 1.5 - 3.0 * (
-        cross / sq**2.5
-    )[:, None] * d1
+    g1 = (
+        np.column_stack([d2[:, 1], -d2[:, 0]]) / sq[:, None] ** 1.5
+        - 3.0 * (cross / sq**2.5)[:, None] * d1
+    )
     g2 = np.column_stack([-d1[:, 1], d1[:, 0]]) / sq[:, None] ** 1.5
     idx = np.arange(n)
     prev, nxt = (idx - 1) % n, (idx + 1) % n
-    vals = np.concatenate([
-        np.sum((-0.5 * g1 + g2) * normals[prev], axis=1),
-        np.sum(-2.0 * g2 * normals, axis=1),
-        np.sum((0.5 * g1 + g2) * normals[nxt], axis=1),
-    ])
+    vals = np.concatenate(
+        [
+            np.sum((-0.5 * g1 + g2) * normals[prev], axis=1),
+            np.sum(-2.0 * g2 * normals, axis=1),
+            np.sum((0.5 * g1 + g2) * normals[nxt], axis=1),
+        ]
+    )
     jac = sp.csc_matrix((vals, (np.tile(idx, 3), np.concatenate([prev, idx, nxt]))), shape=(n, n))
     return kappa, np.sqrt(sq), jac
 
@@ -178,6 +185,7 @@ def min_curvature_raceline(
     :raises RacelineError: if the margin leaves no room or osqp does not solve a QP.
     """
     t0 = time.perf_counter()
+    iterations = max(int(iterations), 1)
     n = max(int(round(track.length / spacing_m)), 16)
     s_nodes = np.arange(n) * (track.length / n)
     center = track.position(s_nodes)
@@ -201,10 +209,18 @@ def min_curvature_raceline(
         grad = 2.0 * (jac.T @ (step * (kappa - jac @ alpha))) - 2.0 * rho * alpha
         solver = osqp.OSQP()
         solver.setup(
-            sp.triu(hess, format="csc"), grad, eye, lower, upper, verbose=False,
-            eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polishing=True,
+            sp.triu(hess, format="csc"),
+            grad,
+            eye,
+            lower,
+            upper,
+            verbose=False,
+            eps_abs=1e-7,
+            eps_rel=1e-7,
+            max_iter=20000,
+            polishing=True,
         )
-        res = solver.solve()
+        res = solver.solve(raise_error=False)  # the status is checked below
         if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
             raise RacelineError(
                 f"osqp did not solve the minimum-curvature QP (iteration {it + 1}): "
@@ -224,11 +240,24 @@ def min_curvature_raceline(
     )
     s_track, ey = track.to_frenet(xy)
     return Raceline(
-        s=s, x=xy[:, 0], y=xy[:, 1], heading=path.heading(s), curvature=kappa, v=v, a=a,
-        length=path.length, s_track=s_track, ey=ey,
+        s=s,
+        x=xy[:, 0],
+        y=xy[:, 1],
+        heading=path.heading(s),
+        curvature=kappa,
+        v=v,
+        a=a,
+        length=path.length,
+        s_track=s_track,
+        ey=ey,
         info={
-            "margin_m": margin_m, "nodes": n, "iterations": it + 1, "solve_time_s": solve_s,
-            "alpha": alpha, "alpha_bounds": (lower, upper), "s_nodes": s_nodes,
+            "margin_m": margin_m,
+            "nodes": n,
+            "iterations": it + 1,
+            "solve_time_s": solve_s,
+            "alpha": alpha,
+            "alpha_bounds": (lower, upper),
+            "s_nodes": s_nodes,
         },
     )
 
@@ -286,5 +315,9 @@ def velocity_profile(
 
 
 __all__ = [
-    "Raceline", "RacelineError", "bending_energy", "min_curvature_raceline", "velocity_profile",
+    "Raceline",
+    "RacelineError",
+    "bending_energy",
+    "min_curvature_raceline",
+    "velocity_profile",
 ]

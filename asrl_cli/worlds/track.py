@@ -57,9 +57,7 @@ def _invert_arclength(
 
 def _periodic_spline(u: FloatArray, xy: FloatArray, period: float) -> CubicSpline:
     """Periodic cubic spline through closed-loop nodes ``xy`` at parameters ``u`` (u[0] = 0)."""
-    return CubicSpline(
-        np.append(u, period), np.vstack([xy, xy[:1]]), bc_type="periodic", axis=0
-    )
+    return CubicSpline(np.append(u, period), np.vstack([xy, xy[:1]]), bc_type="periodic", axis=0)
 
 
 def drop_duplicate_points(xy: FloatArray, rel_tol: float = 1e-3) -> NDArray[np.bool_]:
@@ -139,7 +137,7 @@ class ClosedSpline:
         :return: wrapped arc length(s), same shape.
         """
         r = np.mod(np.asarray(s, dtype=float), self.length)
-        return np.where(r >= self.length, r - self.length, r)  # mod can round up to length
+        return np.where(r >= self.length, r - self.length, r)[()]  # mod can round up to length
 
     def _local(self, s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Coefficient rows (..., 8) and local parameter t of each s."""
@@ -506,9 +504,7 @@ class Track:
         lat = (dx * (py - y) - dy * (px - x)) / np.hypot(dx, dy)
         return (s[0], lat[0]) if single else (s, lat)
 
-    def _table_search(
-        self, p: FloatArray, s_hint: ArrayLike | None, window_m: float
-    ) -> FloatArray:
+    def _table_search(self, p: FloatArray, s_hint: ArrayLike | None, window_m: float) -> FloatArray:
         if s_hint is None:
             return self._search_s[self._tree.query(p)[1]]
         n_table = len(self._search_s)

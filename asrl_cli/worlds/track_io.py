@@ -1,10 +1,33 @@
 """Track files: the authored YAML format and importers/exporters of the common CSV formats.
 
-YAML (``asrl_track: 1``) describes a closed centerline either by ``segments`` (straights, arcs,
-clothoids from a start pose; the small closure error is distributed smoothly) or by control
-``points`` (interpolated by a periodic spline). CSV importers read the ``x_m, y_m, w_tr_right_m,
-w_tr_left_m`` centerline format and the 7-column ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps;
-ax_mps2`` raceline format.
+YAML format (``asrl_track: 1``), all lengths in metres, angles in degrees::
+
+    asrl_track: 1                    # required format version
+    name: general                    # optional (default: file stem)
+    description: free text           # optional
+    width_m: {left: 1.1, right: 1.1} # or {total: 2.2}; default for segments / 2-value points
+    # --- either segments: a chain from a start pose ...
+    start: {x_m: 0, y_m: 0, heading_deg: 0}   # s = 0 here (heading_deg optional, default 0)
+    closure: auto        # auto (default: <= 5 % gap, <= 18 deg turn error), strict (<= 1 cm,
+                         # 0.1 deg), or {max_gap_pct: .., max_heading_deg: ..}
+    width_ramp_m: 2.0    # width changes ramp over a segment's first metres (default 2)
+    segments:
+      - straight: {length_m: 20}
+      - arc: {radius_m: 8, angle_deg: 90, direction: left}        # angle in (0, 360]
+      - clothoid: {length_m: 4, to_radius_m: 6, direction: right}  # curvature linear from the
+      - clothoid: {length_m: 4, to_radius_m: .inf}                 # previous end (0 at start)
+      - straight: {length_m: 5, width_m: {left: 1.5, right: 1.0}}  # per-segment width
+    # --- ... or points: control points of a periodic spline (s = 0 at the first point)
+    points: [[x, y], [x, y, w_left, w_right], ...]
+
+The segment chain must turn by +-360 deg in total. Its closure error is distributed smoothly:
+the heading error by scaling all curvatures (straights stay straight), then the position gap by
+a shift growing linearly along the track; the sizes end up in ``Track.meta["closure"]``.
+Errors raise :class:`TrackError` as ``file:line:col: key.path: problem``.
+
+CSV importers read the ``x_m, y_m, w_tr_right_m, w_tr_left_m`` centerline format and the
+7-column ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2`` raceline format (``,`` or
+``;``, ``#`` comments, optional header, optional repeated closing point).
 """
 
 from __future__ import annotations
@@ -33,8 +56,15 @@ DEFAULT_MAX_GAP_PCT = 5.0  # refuse segment tracks whose end misses the start by
 DEFAULT_MAX_HEADING_DEG = 18.0  # ... or whose total turning misses +-360 deg by more (5 %)
 
 _TOP_KEYS = {
-    "asrl_track", "name", "description", "width_m", "width_ramp_m", "start", "segments",
-    "points", "closure",
+    "asrl_track",
+    "name",
+    "description",
+    "width_m",
+    "width_ramp_m",
+    "start",
+    "segments",
+    "points",
+    "closure",
 }
 
 
@@ -47,7 +77,9 @@ class _Node:
 
     def error(self, message: str) -> TrackError:
         where = self.source + (f":{self.pos[0] + 1}:{self.pos[1] + 1}" if self.pos else "")
-        return TrackError(f"{where}: {self.path}: {message}" if self.path else f"{where}: {message}")
+        return TrackError(
+            f"{where}: {self.path}: {message}" if self.path else f"{where}: {message}"
+        )
 
     def _child_pos(self, key: Any) -> tuple[int, int] | None:
         lc = getattr(self.value, "lc", None)
@@ -161,8 +193,10 @@ def parse_segment(node: _Node, k_prev: float) -> Segment:
         body.mapping({"length_m", "width_m"}, {"length_m"})
         return Segment(kind, body.require("length_m").number(positive=True), 0.0, 0.0, width)
     if kind == "arc":
-        body.mapping({"radius_m", "angle_deg", "direction", "width_m"},
-                     {"radius_m", "angle_deg", "direction"})
+        body.mapping(
+            {"radius_m", "angle_deg", "direction", "width_m"},
+            {"radius_m", "angle_deg", "direction"},
+        )
         radius = body.require("radius_m").number(positive=True)
         angle = body.require("angle_deg")
         if not 0 < angle.number() <= 360:
@@ -385,7 +419,9 @@ def track_from_spec(
     if report["gap_pct"] > 1.0:
         log.warning(
             "%s: segments miss the start by %.3f m (%.2f %% of the length); distributed",
-            source, report["gap_m"], report["gap_pct"],
+            source,
+            report["gap_m"],
+            report["gap_pct"],
         )
     else:
         log.info("%s: closure error %.4f m distributed", source, report["gap_m"])
@@ -401,7 +437,9 @@ def _build(xy: FloatArray, wl: FloatArray, wr: FloatArray, source: str, **kwargs
         raise TrackError(msg if msg.startswith(source) else f"{source}: {msg}") from None
 
 
-def _parse_points(node: _Node, default: tuple[float, float] | None) -> tuple[FloatArray, FloatArray]:
+def _parse_points(
+    node: _Node, default: tuple[float, float] | None
+) -> tuple[FloatArray, FloatArray]:
     rows = node.sequence()
     xy = np.empty((len(rows), 2))
     w = np.empty((2, len(rows)))
@@ -582,7 +620,10 @@ def write_centerline_csv(
     wl, wr = track.widths(s)
     out = Path(path)
     np.savetxt(
-        out, np.column_stack([xy, wr, wl]), fmt="%.6f", delimiter=delimiter,
+        out,
+        np.column_stack([xy, wr, wl]),
+        fmt="%.6f",
+        delimiter=delimiter,
         header=delimiter.join(["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"]),
     )
     return out
@@ -648,16 +689,38 @@ def write_raceline_csv(raceline: Raceline, path: str | Path, *, convention: str 
     :return: the path written.
     """
     psi = raceline.heading - (0.5 * np.pi if convention == "tum" else 0.0)
-    cols = [raceline.s, raceline.x, raceline.y, _wrap_angle(psi), raceline.curvature,
-            raceline.v, raceline.a]
+    cols = [
+        raceline.s,
+        raceline.x,
+        raceline.y,
+        _wrap_angle(psi),
+        raceline.curvature,
+        raceline.v,
+        raceline.a,
+    ]
     out = Path(path)
-    np.savetxt(out, np.column_stack(cols), fmt="%.7f", delimiter="; ",
-               header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2")
+    np.savetxt(
+        out,
+        np.column_stack(cols),
+        fmt="%.7f",
+        delimiter="; ",
+        header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2",
+    )
     return out
 
 
 __all__ = [
-    "FORMAT_VERSION", "Segment", "detect_heading_convention", "import_centerline",
-    "import_raceline", "load_track_yaml", "parse_segment", "read_csv_table", "save_track_yaml",
-    "segments_to_polyline", "track_from_spec", "write_centerline_csv", "write_raceline_csv",
+    "FORMAT_VERSION",
+    "Segment",
+    "detect_heading_convention",
+    "import_centerline",
+    "import_raceline",
+    "load_track_yaml",
+    "parse_segment",
+    "read_csv_table",
+    "save_track_yaml",
+    "segments_to_polyline",
+    "track_from_spec",
+    "write_centerline_csv",
+    "write_raceline_csv",
 ]

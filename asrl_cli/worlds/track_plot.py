@@ -20,9 +20,9 @@ def _area_patch(track: Track) -> PathPatch:
     rings = [np.asarray(track.drivable_area.exterior.coords)]
     rings += [np.asarray(r.coords) for r in track.drivable_area.interiors]
     verts = np.vstack(rings)
-    codes = np.concatenate([
-        [MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY] for r in rings
-    ])
+    codes = np.concatenate(
+        [[MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY] for r in rings]
+    )
     return PathPatch(MplPath(verts, codes), facecolor="0.88", edgecolor="none", zorder=0)
 
 
@@ -71,7 +71,10 @@ def plot_track(
     arrow_len = min(4.0, 0.05 * track.length)
     tail, head = track.position(np.array([0.5, 0.5 + arrow_len]))
     ax.annotate(
-        "", xy=head, xytext=tail, zorder=5,
+        "",
+        xy=head,
+        xytext=tail,
+        zorder=5,
         arrowprops={"arrowstyle": "-|>", "color": "tab:red", "lw": 2.0, "mutation_scale": 18},
     )
 
