@@ -7,7 +7,7 @@ One RL step repeats the decision for `frame_skip` env steps (paper: 3 x 0.1 s).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -153,8 +153,48 @@ class NavigationEnv(gym.Env):
             owners=owners, pair_owner=pair_owner, pair_other=pair_other,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
+        self.work = self._workspace(self.ep)
         self.last_filter = None
         return self._observe(), {"n_agents": n, "d_s_others": self._others_param("D_s")}
+
+    def _workspace(self, ep: Episode) -> "_Workspace":
+        """Buffers and views reused by every step of the episode: the compiled functions then
+        see the same arrays each call and skip re-binding them (a few us per array)."""
+        n, nu, model = ep.n, self.model.nu, self.model
+        u_nom = np.zeros((n, nu))
+        w = _Workspace(u_nom=u_nom, u=np.zeros((n, nu)), x0=ep.x[0], u_nom0=u_nom[0],
+                       theta0=ep.theta[0], x_nbrs=ep.x[1:], theta_nbrs=ep.theta[1:])
+        w.mpc_views = {
+            "ego": (ep.x[0:1], ep.target[0:1], ep.theta[0:1], u_nom[0:1]),
+            "others": (ep.x[1:], ep.target[1:], ep.theta[1:], u_nom[1:]),
+        }
+        w.ego_params = {name: rows[0] for name, rows in ep.barrier_params.items()}
+        rows = self.filter.nr
+        w.h, w.h_next, w.grad = np.zeros(rows), np.zeros(rows), np.zeros((rows, nu))
+        w.active = np.zeros(rows, dtype=bool)
+        start = 0
+        for b, r in zip(self.compiled.ego_plan.barriers, self._rows_per_barrier):
+            sl = slice(start, start + (n - 1 if b.pairwise else 1))
+            w.active[sl] = True
+            # Output views into the QP's row arrays: the compiled rows land in place.
+            w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
+            start += r
+        pairs, owners, m = ep.pair_owner.size, ep.owners.size, self._others_rows
+        w.pair_u, w.pair_xe, w.pair_xo = (np.zeros((pairs, nu)), np.zeros((pairs, model.nx)),
+                                          np.zeros((pairs, model.nx)))
+        w.pair_params = {name: rows[ep.pair_owner] for name, rows in ep.barrier_params.items()}
+        w.pair_rows = [np.zeros((pairs, 1)), np.zeros((pairs, 1)), np.zeros((pairs, nu))]
+        w.pair_te, w.pair_to = ep.theta[ep.pair_owner], ep.theta[ep.pair_other]
+        w.own_u, w.own_sol = np.zeros((owners, nu)), np.zeros((owners, nu))
+        w.own_feasible = np.zeros((owners, 1))
+        w.own_g, w.own_b = np.zeros((owners, m * nu)), np.zeros((owners, m))
+        w.own_used = np.zeros((owners, m))
+        col = 0
+        for b in self.compiled.others_plan.barriers:
+            w.own_used[:, col:col + n - 1] = 1.0
+            col += self.compiled.max_agents - 1
+        w.own_lo, w.own_hi = ep.u_lo[ep.owners], ep.u_hi[ep.owners]
+        return w
 
     def _draw_barrier_params(self, n: int, rng) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Barrier params per robot (row 0 the ego), and which other robots filter at all."""
@@ -215,16 +255,19 @@ class NavigationEnv(gym.Env):
         return np.full(len(self.compiled.gamma_groups), ck.value)
 
     def _sim_step(self, waypoint, gamma, stats: "_StepStats"):
-        ep, model = self.ep, self.model
-        u_nom = self._nominal(waypoint)
-        u = self._filter_others(u_nom)
-        res = self._filter_ego(u_nom[0], gamma)
+        ep, w = self.ep, self.work
+        self._nominal(waypoint)
+        u = w.u
+        u[:] = w.u_nom
+        self._filter_others(u)
+        res = self._filter_ego(gamma)
         u[0] = res.u
-        stats.add(res, np.linalg.norm(res.u - np.clip(u_nom[0], ep.u_lo[0], ep.u_hi[0])))
-        noise = self.world.action_noise * (self.np_random.random(u.shape) - 0.5)
-        d_before = np.linalg.norm(ep.x[0, self._p] - ep.goals[0])
-        x = model.step_batch(ep.x, u + noise, ep.theta)
-        ep.x = np.clip(x, ep.x_lo, ep.x_hi)
+        stats.add(res, np.linalg.norm(res.u - w.u_nom[0]))
+        u += self.world.action_noise * (self.np_random.random(u.shape) - 0.5)
+        p0 = ep.x[0, self._p]
+        d_before = np.linalg.norm(p0 - ep.goals[0])
+        self.model.native_step.batch(ep.x, u, ep.theta, out=[ep.x])  # x <- step(x), in place
+        np.clip(ep.x, ep.x_lo, ep.x_hi, out=ep.x)
         ep.steps += 1
         p = ep.x[:, self._p]
         dist = np.linalg.norm(p[1:] - p[0], axis=1)
@@ -234,69 +277,52 @@ class NavigationEnv(gym.Env):
         reached = bool(d_after < self.world.goal_tolerance_m)
         return (d_before - d_after) / (ep.start_distance + 1e-6), collided, reached
 
-    def _nominal(self, waypoint) -> np.ndarray:
-        """MPC inputs of every robot, before any safety filter."""
-        ep, spec = self.ep, self.compiled.spec
-        target = ep.target
+    def _nominal(self, waypoint) -> None:
+        """MPC inputs of every robot (work.u_nom), before any safety filter."""
+        ep, w = self.ep, self.work
         if waypoint is not None:
-            target[0, self._p] = (ep.x[0, self._p]
-                                  + waypoint * spec.agents.ego.nominal.waypoint_range_m)
-        u = np.empty((ep.n, self.model.nu))
-        for role, rows in (("ego", slice(0, 1)), ("others", slice(1, ep.n))):
+            rng = self.compiled.spec.agents.ego.nominal.waypoint_range_m
+            ep.target[0, self._p] = ep.x[0, self._p] + waypoint * rng
+        for role, (x, target, theta, out) in w.mpc_views.items():
             q, r = self._mpc_weights[role]
-            u[rows] = self._mpc[role].batch(ep.x[rows], target[rows], ep.theta[rows], q, r)[0]
-        return np.clip(u, ep.u_lo, ep.u_hi)
+            self._mpc[role].batch(x, target, theta, q, r, out=[out])
+        np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
 
-    def _filter_others(self, u_nom: np.ndarray) -> np.ndarray:
+    def _filter_others(self, u: np.ndarray) -> None:
         """Reactive robots project their MPC input with their own CBF (fixed gamma): one exact
-        2-D projection per robot, all in one compiled call."""
-        ep, plan = self.ep, self.compiled.others_plan
-        u = u_nom.copy()
-        owners = ep.owners
-        if owners.size == 0 or self._project is None:
-            return u
-        nu, m = self.model.nu, self._others_rows
-        g_rows = np.zeros((owners.size, m, nu))
-        b_rows = np.zeros((owners.size, m))
-        used = np.zeros((owners.size, m))
+        2-D projection per robot, all in one compiled call. Writes into u."""
+        ep, w, plan = self.ep, self.work, self.compiled.others_plan
+        if ep.owners.size == 0 or self._project is None:
+            return
+        u_nom = w.u_nom
+        np.take(u_nom, ep.pair_owner, axis=0, out=w.pair_u)
+        np.take(ep.x, ep.pair_owner, axis=0, out=w.pair_xe)
+        np.take(ep.x, ep.pair_other, axis=0, out=w.pair_xo)
+        k, n_own, nu = ep.n - 1, ep.owners.size, self.model.nu
+        g3 = w.own_g.reshape(n_own, -1, nu)
         col = 0
         for b in plan.barriers:
-            width = self.compiled.max_agents - 1 if b.pairwise else 1
-            own, oth = ep.pair_owner, ep.pair_other
-            params = ep.barrier_params[b.name]
-            h, h_next, grad = b.rows_batch(ep.x[own], u_nom[own], ep.x[oth], params[own],
-                                           ep.theta[own], ep.theta[oth])
-            rhs = (1 - plan.gamma) * h - (h_next - np.einsum("ri,ri->r", grad, u_nom[own]))
-            k = ep.n - 1
-            g_rows[:, col:col + k] = grad.reshape(owners.size, k, nu)
-            b_rows[:, col:col + k] = rhs.reshape(owners.size, k)
-            used[:, col:col + k] = 1.0
-            col += width
-        sol, _ = self._project.batch(u_nom[owners], g_rows.reshape(owners.size, m * nu), b_rows,
-                                     used, ep.u_lo[owners], ep.u_hi[owners])
-        u[owners] = sol
-        return u
+            h, h_next, grad = b.rows_batch(w.pair_xe, w.pair_u, w.pair_xo, w.pair_params[b.name],
+                                           w.pair_te, w.pair_to, out=w.pair_rows)
+            rhs = (1 - plan.gamma) * h - h_next + (grad * w.pair_u).sum(axis=1)
+            g3[:, col:col + k] = grad.reshape(n_own, k, nu)
+            w.own_b[:, col:col + k] = rhs.reshape(n_own, k)
+            col += self.compiled.max_agents - 1
+        np.take(u_nom, ep.owners, axis=0, out=w.own_u)
+        self._project.batch(w.own_u, w.own_g, w.own_b, w.own_used, w.own_lo, w.own_hi,
+                            out=[w.own_sol, w.own_feasible])
+        u[ep.owners] = w.own_sol
 
-    def _filter_ego(self, u_nom: np.ndarray, gamma: np.ndarray) -> FilterResult:
-        ep, plan = self.ep, self.compiled.ego_plan
-        n_rows = self.filter.nr
-        h, h_next = np.zeros(n_rows), np.zeros(n_rows)
-        grad = np.zeros((n_rows, self.model.nu))
-        active = np.zeros(n_rows, dtype=bool)
-        start = 0
-        for b, rows in zip(plan.barriers, self._rows_per_barrier):
-            params = ep.barrier_params[b.name]
-            k = ep.n - 1 if b.pairwise else 1
-            others = slice(1, ep.n) if b.pairwise else slice(0, 1)
-            sl = slice(start, start + k)
-            h[sl], h_next[sl], grad[sl] = b.rows_batch(
-                ep.x[0], u_nom, ep.x[others], params[0], ep.theta_filter, ep.theta[others])
-            active[sl] = True
-            start += rows
+    def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
+        ep, w, plan = self.ep, self.work, self.compiled.ego_plan
+        for b, out in zip(plan.barriers, w.ego_row_views):
+            xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
+            b.rows_batch(w.x0, w.u_nom0, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
         fallback = None
         if self.compiled.fallback_fn is not None:
             fallback = lambda: self.compiled.fallback_fn(ep.x[0], ep.theta[0]).full().ravel()  # noqa: E731
-        res = self.filter.solve(u_nom, h, h_next, grad, active, gamma, fallback=fallback)
+        res = self.filter.solve(w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma,
+                                fallback=fallback)
         self.qp_solve_us.append(res.solve_us)
         self.last_filter = res
         return res
@@ -326,6 +352,41 @@ class NavigationEnv(gym.Env):
         from asrl_cli.envs.render import draw_navigation
 
         return draw_navigation(self)
+
+
+@dataclass
+class _Workspace:
+    """Per-episode buffers of the hot path (see NavigationEnv._workspace)."""
+
+    u_nom: np.ndarray
+    u: np.ndarray
+    x0: np.ndarray
+    u_nom0: np.ndarray
+    theta0: np.ndarray
+    x_nbrs: np.ndarray
+    theta_nbrs: np.ndarray
+    mpc_views: dict = field(default_factory=dict)
+    ego_params: dict = field(default_factory=dict)
+    ego_row_views: list = field(default_factory=list)
+    h: np.ndarray = None
+    h_next: np.ndarray = None
+    grad: np.ndarray = None
+    active: np.ndarray = None
+    pair_u: np.ndarray = None
+    pair_xe: np.ndarray = None
+    pair_xo: np.ndarray = None
+    pair_params: dict = field(default_factory=dict)
+    pair_rows: list = field(default_factory=list)
+    pair_te: np.ndarray = None
+    pair_to: np.ndarray = None
+    own_u: np.ndarray = None
+    own_sol: np.ndarray = None
+    own_feasible: np.ndarray = None
+    own_g: np.ndarray = None
+    own_b: np.ndarray = None
+    own_used: np.ndarray = None
+    own_lo: np.ndarray = None
+    own_hi: np.ndarray = None
 
 
 class _StepStats:

@@ -55,11 +55,12 @@ class CompiledBarrier:
     def native_values(self) -> NativeFunction:
         return NativeFunction(self.value_fn)
 
-    def rows_batch(self, x_ego, u_nom, x_other, theta_b, theta_ego, theta_other):
+    def rows_batch(self, x_ego, u_nom, x_other, theta_b, theta_ego, theta_other, out=None):
         """Evaluate n (ego, other) pairs at once; arrays are (n, dim) (or 1-D: shared by all).
-        Returns h (n,), h_next at u_nom (n,), gradient of h_next in u (n, nu)."""
+        Returns h (n,), h_next at u_nom (n,), gradient of h_next in u (n, nu). `out` may give
+        three preallocated buffers of shapes (n, 1), (n, 1), (n, nu) to fill instead."""
         h, h_next, grad = self.native_rows.batch(x_ego, u_nom, x_other, theta_b, theta_ego,
-                                                 theta_other)
+                                                 theta_other, out=out)
         return h[:, 0], h_next[:, 0], grad
 
     def values_batch(self, x_ego, x_other, theta_b) -> np.ndarray:

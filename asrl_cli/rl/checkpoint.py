@@ -42,6 +42,7 @@ import hashlib
 import os
 import platform
 import random
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -92,8 +93,31 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     return path
 
 
+_PLAIN_SCALARS = (bool, int, float, str, bytes, type(None))
+
+
+def check_plain(obj: Any, where: str = "checkpoint") -> None:
+    """Raise ``TypeError`` unless ``obj`` is built only from tensors, dicts/lists/tuples and
+    plain scalars (exact types: a ``str`` subclass such as ``torch.__version__`` or a numpy
+    scalar would make the file unreadable with ``weights_only=True``)."""
+    if isinstance(obj, torch.Tensor) or type(obj) in _PLAIN_SCALARS:
+        return
+    if type(obj) in (dict, OrderedDict):
+        for key, value in obj.items():
+            check_plain(key, f"{where} key")
+            check_plain(value, f"{where}[{key!r}]")
+        return
+    if type(obj) in (list, tuple):
+        for i, value in enumerate(obj):
+            check_plain(value, f"{where}[{i}]")
+        return
+    kind = f"{type(obj).__module__}.{type(obj).__qualname__}"
+    raise TypeError(f"{where} is a {kind}, not a plain type (tensor, dict, list, scalar)")
+
+
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save`` through ``atomic_write``."""
+    """``torch.save`` through ``atomic_write``, after ``check_plain``."""
+    check_plain(obj, Path(path).name)
     return atomic_write(path, lambda f: torch.save(obj, f))
 
 
@@ -126,9 +150,9 @@ def software_versions() -> dict[str, str]:
         asrl_version = "unknown"
     return {
         "python": platform.python_version(),
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "gymnasium": gym.__version__,
+        "torch": str(torch.__version__),  # a TorchVersion, which weights_only refuses
+        "numpy": str(np.__version__),
+        "gymnasium": str(gym.__version__),
         "asrl": asrl_version,
     }
 
@@ -217,11 +241,13 @@ def safe_torch_load(path: str | Path, what: str = "policy file") -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # UnpicklingError, RuntimeError (bad zip), EOFError, ...
-        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+        detail = next((ln for ln in lines if "WeightsUnpickler error" in ln), None)
+        detail = detail or (lines[0] if lines else type(err).__name__)
         raise PolicyFileError(
             f"refusing to load {what} {path}: it is not a plain tensors-and-Python-types "
             f"file readable with torch.load(weights_only=True) ({type(err).__name__}: "
-            f"{first_line}). Only load files written by asrl from sources you trust."
+            f"{detail[:300]}). Only load files written by asrl from sources you trust."
         ) from None
 
 

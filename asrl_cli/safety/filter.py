@@ -25,6 +25,7 @@ import osqp
 import scipy.sparse as sp
 
 SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+OSQP_INFTY = 1e30  # osqp's infinity: bounds beyond it are treated as absent
 
 
 class InfeasibleSafetyError(RuntimeError):
@@ -117,6 +118,7 @@ class SafetyFilter:
             verbose=False, warm_starting=True, polishing=polish, rho=rho,
             eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
         )
+        self._core = getattr(self.solver, "_solver", None)
 
     def reset(self) -> None:
         """Forget the warm start, so an episode's solutions do not depend on the previous one."""
@@ -150,7 +152,7 @@ class SafetyFilter:
         u_ref = np.minimum(np.maximum(u_nom, u_lo), u_hi)
         gamma = np.asarray(gamma, dtype=float)
         on = active.astype(float)
-        if not np.isfinite(h.sum() + h_next.sum() + grad.sum() + u_ref.sum()):
+        if not np.isfinite(h @ h + h_next @ h_next + grad.ravel() @ grad.ravel() + u_ref @ u_ref):
             # A NaN must never reach osqp (it would corrupt the workspace): treat as a failure.
             return self._failed(u_ref, h, active, gamma, fallback, "non-finite barrier data")
         h = h * on
@@ -177,30 +179,47 @@ class SafetyFilter:
             upper[box] = self.sigma * (hi - gamma)
         q = self._q
         q[:nu] = -2 * self.w * u_nom
-        self.solver.update(q=q, l=lower, u=upper, Ax=self._triplet_values[self._csc_to_triplet])
-        t0 = time.perf_counter()
-        res = self.solver.solve(raise_error=False)
-        solve_us = (time.perf_counter() - t0) * 1e6
-        z = res.x
-        ok = res.info.status_val in SOLVED and z is not None and np.isfinite(z.sum())
+        z, status_val, status, iterations, solve_us = self._solve(q, lower, upper)
+        ok = status_val in SOLVED and z is not None and np.isfinite(z.sum())
         if ok:
             u_qp = np.minimum(np.maximum(z[:nu], u_lo), u_hi)
             slack = np.maximum(z[nu + ng :], 0.0) * norm * on
             g_used = gamma + z[nu : nu + ng] / self.sigma if ng else gamma
-            infeasible = bool(np.any(slack > self.slack_tol * norm))
+            infeasible = bool((slack > self.slack_tol * norm).any())
         else:
             u_qp, slack, g_used, infeasible = u_ref, np.zeros(nr), gamma, True
         if infeasible and self.policy == "raise":
             raise InfeasibleSafetyError(
-                f"safety QP infeasible (status {res.info.status}, max slack {slack.max():.3g})"
+                f"safety QP infeasible (status {status}, max slack {slack.max():.3g})"
             )
         use_fallback = infeasible and (self.policy == "brake" or not ok)
         u = self._fallback_input(fallback) if use_fallback else u_qp
         return FilterResult(
             u=u, u_qp=u_qp, slack=slack, gamma=np.array(g_used, dtype=float),
-            status=res.info.status, iterations=int(res.info.iter), solve_us=solve_us,
+            status=status, iterations=iterations, solve_us=solve_us,
             infeasible=infeasible, fallback=use_fallback, h=h, active=active,
         )
+
+    def _solve(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+        """Update and solve. osqp's compiled solver object is called directly when present:
+        the Python wrapper's per-call bookkeeping (derivative caches, an info namespace) costs
+        more than the solve itself for a QP this small."""
+        ax = self._triplet_values[self._csc_to_triplet]
+        core = self._core
+        if core is None:
+            self.solver.update(q=q, l=lower, u=upper, Ax=ax)
+            t0 = time.perf_counter()
+            res = self.solver.solve(raise_error=False)
+            solve_us = (time.perf_counter() - t0) * 1e6
+            return res.x, res.info.status_val, res.info.status, int(res.info.iter), solve_us
+        core.update_data_vec(q=q, l=np.maximum(lower, -OSQP_INFTY),
+                             u=np.minimum(upper, OSQP_INFTY))
+        core.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
+        t0 = time.perf_counter()
+        core.solve()
+        solve_us = (time.perf_counter() - t0) * 1e6
+        info = core.info
+        return core.solution.x, info.status_val, info.status, int(info.iter), solve_us
 
     def _fallback_input(self, fallback: Callable[[], np.ndarray] | None) -> np.ndarray:
         if fallback is None:
