@@ -1,7 +1,7 @@
 """asrl: adaptive safe multi-agent RL with adaptive control barrier functions.
 
-    import asrl_cli
-    env = asrl_cli.make("scenarios/navigation.yaml", **{"world.n_agents": 5})
+import asrl_cli
+env = asrl_cli.make("scenarios/navigation.yaml", **{"world.n_agents": 5})
 """
 
 from __future__ import annotations

@@ -5,11 +5,9 @@ from __future__ import annotations
 import functools
 import json
 import sys
-import time
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -19,14 +17,18 @@ from asrl_cli.scenario.errors import ScenarioError
 
 app = typer.Typer(
     help="Adaptive safe multi-agent RL with adaptive control barrier functions.",
-    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
 )
 console = Console()
 err_console = Console(stderr=True)
 
 SetOption = Annotated[
     list[str] | None,
-    typer.Option("--set", help="Override a scenario key, e.g. --set world.n_agents=5 (repeatable)."),
+    typer.Option(
+        "--set", help="Override a scenario key, e.g. --set world.n_agents=5 (repeatable)."
+    ),
 ]
 
 
@@ -84,7 +86,9 @@ def schema() -> None:
 
 @app.command()
 def docs(
-    out: Annotated[Path, typer.Option(help="Where to write the DSL reference.")] = Path("docs/dsl.md"),
+    out: Annotated[Path, typer.Option(help="Where to write the DSL reference.")] = Path(
+        "docs/dsl.md"
+    ),
     check: Annotated[bool, typer.Option(help="Exit 1 if the file is not up to date.")] = False,
 ) -> None:
     """Generate the DSL reference (docs/dsl.md) from the schema."""
@@ -116,8 +120,11 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     t.add_row(
         ", ".join(f"{k}[{v}]" for k, v in model.state.sizes.items()),
         ", ".join(f"{k}[{v}]" for k, v in model.input.sizes.items()),
-        ", ".join(f"{k}={v:g}" for k, v in zip(model.param_names, model.param_defaults)),
-        model.integrator, f"{model.dt_s:g}",
+        ", ".join(
+            f"{k}={v:g}" for k, v in zip(model.param_names, model.param_defaults, strict=True)
+        ),
+        model.integrator,
+        f"{model.dt_s:g}",
     )
     console.print(t)
     for name, text in model.ode_text.items():
@@ -126,9 +133,15 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     bt = Table(title="barriers")
     for col in ("name", "group", "per", "rows", "h(x) (casadi)", "h(f(x,u)) affine in u"):
         bt.add_column(col)
-    for b, rows in zip(compiled.ego_plan.barriers, env._rows_per_barrier):
-        bt.add_row(b.name, b.group, "neighbour" if b.pairwise else "ego", str(rows),
-                   str(b.h_symbolic), "yes (exact rows)" if b.affine_in_u else "no (linearised)")
+    for b, rows in zip(compiled.ego_plan.barriers, env._rows_per_barrier, strict=True):
+        bt.add_row(
+            b.name,
+            b.group,
+            "neighbour" if b.pairwise else "ego",
+            str(rows),
+            str(b.h_symbolic),
+            "yes (exact rows)" if b.affine_in_u else "no (linearised)",
+        )
     console.print(bt)
     f = env.filter
     ck = compiled.spec.safety.class_k
@@ -158,17 +171,25 @@ def _gamma_overrides(gamma: float | None, od_cbf: float | None) -> list[str]:
 def eval_cmd(
     scenario: Annotated[str, typer.Option(help="Scenario file or shipped name.")],
     gamma: Annotated[float | None, typer.Option(help="Fixed gamma (S-CBF).")] = None,
-    od_cbf: Annotated[float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")] = None,
+    od_cbf: Annotated[
+        float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")
+    ] = None,
     episodes: Annotated[int, typer.Option(min=1)] = 100,
     seed: int = 0,
     n_agents: Annotated[int | None, typer.Option(help="Force the number of robots.")] = None,
-    out: Annotated[Path | None, typer.Option(help="Directory for summary.json and episodes.csv.")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Directory for summary.json and episodes.csv.")
+    ] = None,
     set_: SetOption = None,
 ) -> None:
-    """Evaluate a controller over seeded episodes; prints a table, writes summary.json/episodes.csv."""
+    """Evaluate a controller over seeded episodes: a table, OUT/summary.json, OUT/episodes.csv."""
     from asrl_cli.envs.factory import compile_file, env_from_compiled
     from asrl_cli.evaluation.runner import (
-        BuiltinController, episode_seeds, run_episodes, summarize, write_results,
+        BuiltinController,
+        episode_seeds,
+        run_episodes,
+        summarize,
+        write_results,
     )
 
     overrides = [*(set_ or []), *_gamma_overrides(gamma, od_cbf)]
@@ -180,10 +201,12 @@ def eval_cmd(
     options = {"n_agents": n_agents} if n_agents else None
     with _progress() as progress:
         task = progress.add_task(f"eval {compiled.name}", total=episodes)
-        records = run_episodes(env, controller, seeds, options,
-                               on_episode=lambda _: progress.advance(task))
-    summary = summarize(records, seed=seed, scenario_sha256=compiled.loaded.sha256,
-                        controller=label)
+        records = run_episodes(
+            env, controller, seeds, options, on_episode=lambda _: progress.advance(task)
+        )
+    summary = summarize(
+        records, seed=seed, scenario_sha256=compiled.loaded.sha256, controller=label
+    )
     _print_summary(summary, title=f"{compiled.name}: {label}")
     if out is not None:
         write_results(out, records, summary)
@@ -192,8 +215,13 @@ def eval_cmd(
 
 def _progress() -> Progress:
     return Progress(
-        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=True,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
     )
 
 
@@ -218,7 +246,9 @@ def bench(
     agents: Annotated[str, typer.Option(help="Comma-separated robot counts.")] = "3,5,7,10",
     steps: Annotated[int, typer.Option(min=10, help="RL steps per robot count.")] = 300,
     gamma: float = 0.5,
-    as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable figures.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print machine-readable figures.")
+    ] = False,
     set_: SetOption = None,
 ) -> None:
     """Measure env speed: RL step and env step time, ego QP solve time, per robot count."""
@@ -231,14 +261,28 @@ def bench(
         sys.stdout.write(json.dumps({**main_row, "per_agent_count": rows}, indent=2) + "\n")
         return
     t = Table(title=f"asrl bench {scenario} (gamma {gamma})")
-    for col in ("n_agents", "rl_step_ms_median", "rl_step_ms_p95", "env_step_ms_median",
-                "qp_solve_us_median", "qp_solve_us_p95", "rl_steps_per_s", "h<0 steps"):
+    for col in (
+        "n_agents",
+        "rl_step_ms_median",
+        "rl_step_ms_p95",
+        "env_step_ms_median",
+        "qp_solve_us_median",
+        "qp_solve_us_p95",
+        "rl_steps_per_s",
+        "h<0 steps",
+    ):
         t.add_column(col, justify="right")
     for r in rows:
-        t.add_row(str(r["n_agents"]), f"{r['rl_step_ms_median']:.3f}", f"{r['rl_step_ms_p95']:.3f}",
-                  f"{r['env_step_ms_median']:.3f}", f"{r['qp_solve_us_median']:.1f}",
-                  f"{r['qp_solve_us_p95']:.1f}", f"{r['rl_steps_per_s']:.0f}",
-                  f"{r['h_negative_rate']:.4f}")
+        t.add_row(
+            str(r["n_agents"]),
+            f"{r['rl_step_ms_median']:.3f}",
+            f"{r['rl_step_ms_p95']:.3f}",
+            f"{r['env_step_ms_median']:.3f}",
+            f"{r['qp_solve_us_median']:.1f}",
+            f"{r['qp_solve_us_p95']:.1f}",
+            f"{r['rl_steps_per_s']:.0f}",
+            f"{r['h_negative_rate']:.4f}",
+        )
     console.print(t)
 
 

@@ -44,29 +44,66 @@ def test_compile_prints_model_and_qp():
 
 def test_eval_writes_summary_and_episodes(tmp_path):
     out = tmp_path / "scbf"
-    result = run("eval", "--scenario", "navigation", "--gamma", "0.5", "--episodes", "3",
-                 "--seed", "0", "--out", str(out))
+    result = run(
+        "eval",
+        "--scenario",
+        "navigation",
+        "--gamma",
+        "0.5",
+        "--episodes",
+        "3",
+        "--seed",
+        "0",
+        "--out",
+        str(out),
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_length_steps",
-                "mean_time_to_arrival_s", "mean_min_distance_m", "qp_infeasible_rate",
-                "mean_intervention_norm", "seed", "scenario_sha256"):
+    for key in (
+        "episodes",
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "mean_length_steps",
+        "mean_time_to_arrival_s",
+        "mean_min_distance_m",
+        "qp_infeasible_rate",
+        "mean_intervention_norm",
+        "seed",
+        "scenario_sha256",
+    ):
         assert key in summary
     assert summary["episodes"] == 3
     rows = (out / "episodes.csv").read_text().strip().splitlines()
     assert len(rows) == 4
-    assert summary["success_rate"] + summary["collision_rate"] + summary["timeout_rate"] == \
-        pytest.approx(1.0)
+    assert summary["success_rate"] + summary["collision_rate"] + summary[
+        "timeout_rate"
+    ] == pytest.approx(1.0)
 
 
 def test_eval_is_reproducible_and_od_cbf_runs(tmp_path):
     a, b, od = tmp_path / "a", tmp_path / "b", tmp_path / "od"
     for out in (a, b):
-        assert run("eval", "--scenario", "navigation_n5", "--gamma", "0.3", "--episodes", "2",
-                   "--seed", "5", "--out", str(out)).exit_code == 0
+        assert (
+            run(
+                "eval",
+                "--scenario",
+                "navigation_n5",
+                "--gamma",
+                "0.3",
+                "--episodes",
+                "2",
+                "--seed",
+                "5",
+                "--out",
+                str(out),
+            ).exit_code
+            == 0
+        )
     assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
-    result = run("eval", "--scenario", "navigation", "--od-cbf", "0.5", "--episodes", "2",
-                 "--out", str(od))
+    result = run(
+        "eval", "--scenario", "navigation", "--od-cbf", "0.5", "--episodes", "2", "--out", str(od)
+    )
     assert result.exit_code == 0, result.output
     assert "OD-CBF" in json.loads((od / "summary.json").read_text())["controller"]
 
@@ -87,8 +124,13 @@ def test_bench_json_figures():
     result = run("bench", "navigation", "--agents", "3,5", "--steps", "10", "--json")
     assert result.exit_code == 0, result.output
     figures = json.loads(result.stdout)
-    for key in ("rl_step_ms_median", "env_step_ms_median", "qp_solve_us_median",
-                "qp_solve_us_p95", "n_agents"):
+    for key in (
+        "rl_step_ms_median",
+        "env_step_ms_median",
+        "qp_solve_us_median",
+        "qp_solve_us_p95",
+        "n_agents",
+    ):
         assert figures[key] > 0
     assert [r["n_agents"] for r in figures["per_agent_count"]] == [3, 5]
 
@@ -99,17 +141,27 @@ HEADER = f"asrl: 1\nextends: {BASE}\nname: broken\n"
 
 CORPUS = {
     "bad_yaml": ("asrl: 1\nname: x\nworld: {kind: navigation\n", 4, None, ""),
-    "unknown_key": (HEADER + "world:\n  kind: navigation\n  n_agent: 5\n", 6, 3,
-                    "unknown key 'n_agent'"),
+    "unknown_key": (
+        HEADER + "world:\n  kind: navigation\n  n_agent: 5\n",
+        6,
+        3,
+        "unknown key 'n_agent'",
+    ),
     "wrong_type": (HEADER + "world:\n  kind: navigation\n  dt_s: fast\n", 6, 9, "dt_s"),
     "unknown_name": (
         HEADER + "safety:\n  barriers:\n    - name: collision\n      for_each: other\n"
-        "      h: \"norm(ego.p - other.p) - D_z\"\n      params: {D_s: 5.0}\n      gamma: agents\n",
-        8, 35, "unknown name 'D_z'"),
+        '      h: "norm(ego.p - other.p) - D_z"\n      params: {D_s: 5.0}\n      gamma: agents\n',
+        8,
+        35,
+        "unknown name 'D_z'",
+    ),
     "python_code": (
         HEADER + "safety:\n  barriers:\n    - name: collision\n      for_each: other\n"
         "      h: \"__import__('os').system('touch pwned')\"\n      gamma: agents\n",
-        8, None, ""),
+        8,
+        None,
+        "",
+    ),
     "missing_extends": ("asrl: 1\nextends: nowhere/base.yaml\nname: x\n", 2, None, "not found"),
 }
 

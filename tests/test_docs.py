@@ -34,8 +34,10 @@ def test_tutorial_scenario_runs(tmp_path):
         assert result.exit_code == 0, result.output
     for flag in ("--gamma", "--od-cbf"):
         out = tmp_path / flag.strip("-")
-        result = runner.invoke(app, ["eval", "--scenario", str(path), flag, "0.3",
-                                     "--episodes", "2", "--out", str(out)])
+        result = runner.invoke(
+            app,
+            ["eval", "--scenario", str(path), flag, "0.3", "--episodes", "2", "--out", str(out)],
+        )
         assert result.exit_code == 0, result.output
         assert json.loads((out / "summary.json").read_text())["episodes"] == 2
 
@@ -47,6 +49,7 @@ def test_tutorial_quotes_the_real_error(tmp_path):
     path.write_text(text.replace(h_line, h_line.replace("D_s", "D_z")))
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 2
-    quoted = re.search(r"tutorial_hovercraft\.yaml:(\d+:\d+: [^\n(]*)",
-                       (DOCS / "tutorial.md").read_text()).group(1)
+    quoted = re.search(
+        r"tutorial_hovercraft\.yaml:(\d+:\d+: [^\n(]*)", (DOCS / "tutorial.md").read_text()
+    ).group(1)
     assert quoted in result.output, result.output

@@ -9,8 +9,8 @@ import pytest
 
 from asrl_cli.envs.factory import compile_file
 from asrl_cli.envs.navigation import NavigationEnv
-from asrl_cli.safety.filter import SafetyFilter
 from asrl_cli.model.native import NativeFunction
+from asrl_cli.safety.filter import SafetyFilter
 from asrl_cli.safety.small_qp import build_projection
 
 
@@ -21,8 +21,14 @@ def _nav(*overrides: str):
 def _filter(compiled, rows: int, mode: str = "fixed", penalty: float = 1e4) -> SafetyFilter:
     ck = compiled.spec.safety.class_k
     return SafetyFilter(
-        compiled.model.nu, np.zeros(rows, dtype=int), 1, mode=mode, gamma_range=tuple(ck.range),
-        decay_penalty=penalty, slack_penalty=100.0, policy="slack",
+        compiled.model.nu,
+        np.zeros(rows, dtype=int),
+        1,
+        mode=mode,
+        gamma_range=tuple(ck.range),
+        decay_penalty=penalty,
+        slack_penalty=100.0,
+        policy="slack",
     )
 
 
@@ -39,8 +45,11 @@ def test_barrier_value_and_jacobian_match_the_paper_equation():
     assert float(b.value_fn(xe, xo, theta_b)) == pytest.approx(expected, rel=1e-12)
 
     # d h / d v_ego = dp / |dp| (the sqrt term does not depend on v); d h / d p_ego by hand:
-    jac = ca.Function("j", [b.value_fn.sx_in(0)], [ca.jacobian(
-        b.value_fn(b.value_fn.sx_in(0), xo, theta_b), b.value_fn.sx_in(0))])
+    jac = ca.Function(
+        "j",
+        [b.value_fn.sx_in(0)],
+        [ca.jacobian(b.value_fn(b.value_fn.sx_in(0), xo, theta_b), b.value_fn.sx_in(0))],
+    )
     grad = np.asarray(jac(xe)).ravel()
     e = dp / dist
     d_dot_dp = (dv - e * (e @ dv)) / dist
@@ -92,7 +101,9 @@ def test_barrier_stays_nonnegative_where_the_qp_is_feasible(prediction):
         for _ in range(40):
             target = others[rng.integers(k), :2]
             u_nom = 8.0 * (target - ego[:2]) / max(np.linalg.norm(target - ego[:2]), 1e-9)
-            h, hn, g = b.rows_batch(np.tile(ego, (k, 1)), np.tile(u_nom, (k, 1)), others, tb, th, th)
+            h, hn, g = b.rows_batch(
+                np.tile(ego, (k, 1)), np.tile(u_nom, (k, 1)), others, tb, th, th
+            )
             res = filt.solve(u_nom, h, hn, g, np.ones(k, bool), gamma)
             ego = model.step_batch(ego[None], res.u[None], theta[None])[0]
             if prediction == "zero_input":
@@ -169,14 +180,30 @@ def test_batched_projection_is_exact_against_osqp():
     u, feasible = project.batch(u0, g.reshape(n, 2 * m), b, used, lo, hi)
     feasible = feasible[:, 0] > 0.5
     for i in range(n):
-        f = SafetyFilter(2, np.zeros(m, int), 1, mode="fixed", gamma_range=(0.01, 1.0),
-                         decay_penalty=0.0, slack_penalty=1e4, policy="slack",
-                         eps_abs=1e-8, eps_rel=1e-8, max_iter=100000)
+        f = SafetyFilter(
+            2,
+            np.zeros(m, int),
+            1,
+            mode="fixed",
+            gamma_range=(0.01, 1.0),
+            decay_penalty=0.0,
+            slack_penalty=1e4,
+            policy="slack",
+            eps_abs=1e-8,
+            eps_rel=1e-8,
+            max_iter=100000,
+        )
         f.set_input_bounds(lo[i], hi[i])
         active = used[i] > 0
         # Encode rows g u >= b as barrier rows with gamma = 1, h = 0: grad u >= b - offset.
-        res = f.solve(u0[i], np.zeros(m), np.where(active, -b[i], 0.0) + g[i] @ np.clip(
-            u0[i], lo[i], hi[i]), g[i], active, np.array([1.0]))
+        res = f.solve(
+            u0[i],
+            np.zeros(m),
+            np.where(active, -b[i], 0.0) + g[i] @ np.clip(u0[i], lo[i], hi[i]),
+            g[i],
+            active,
+            np.array([1.0]),
+        )
         if feasible[i]:
             assert not res.infeasible
             np.testing.assert_allclose(u[i], res.u, atol=1e-4)
@@ -185,8 +212,9 @@ def test_batched_projection_is_exact_against_osqp():
 
 
 def test_env_filter_diagnostics_and_infeasibility_policy():
-    compiled = _nav("safety.class_k.gamma=fixed", "safety.class_k.value=0.2",
-                    "safety.infeasible.policy=brake")
+    compiled = _nav(
+        "safety.class_k.gamma=fixed", "safety.class_k.value=0.2", "safety.infeasible.policy=brake"
+    )
     env = NavigationEnv(compiled)
     env.reset(seed=4, options={"n_agents": 7})
     for _ in range(20):
@@ -219,10 +247,19 @@ def test_lq_mpc_equals_the_condensed_least_squares_solution():
         # Oracle: linearise numerically at (x0, 0) and solve the stacked least squares.
         eps = 1e-6
         f0 = model.step_batch(x0[None], np.zeros((1, 2)), theta[None])[0]
-        a = np.column_stack([(model.step_batch((x0 + eps * e)[None], np.zeros((1, 2)),
-                                               theta[None])[0] - f0) / eps for e in np.eye(4)])
-        b = np.column_stack([(model.step_batch(x0[None], (eps * e)[None], theta[None])[0] - f0)
-                             / eps for e in np.eye(2)])
+        a = np.column_stack(
+            [
+                (model.step_batch((x0 + eps * e)[None], np.zeros((1, 2)), theta[None])[0] - f0)
+                / eps
+                for e in np.eye(4)
+            ]
+        )
+        b = np.column_stack(
+            [
+                (model.step_batch(x0[None], (eps * e)[None], theta[None])[0] - f0) / eps
+                for e in np.eye(2)
+            ]
+        )
         c = f0 - a @ x0
         rows, rhs = [], []
         for k in range(1, horizon + 1):  # x_k = A^k x0 + sum_j A^(k-1-j) (B u_j + c)
@@ -230,7 +267,7 @@ def test_lq_mpc_equals_the_condensed_least_squares_solution():
             free = np.linalg.matrix_power(a, k) @ x0
             for j in range(k):
                 ak = np.linalg.matrix_power(a, k - 1 - j)
-                m_k[:, 2 * j:2 * j + 2] = ak @ b
+                m_k[:, 2 * j : 2 * j + 2] = ak @ b
                 free = free + ak @ c
             rows.append(np.sqrt(q)[:, None] * m_k)
             rhs.append(np.sqrt(q) * (goal - free))

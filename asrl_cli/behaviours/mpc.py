@@ -49,6 +49,6 @@ def build_lq_mpc(model: CompiledModel, horizon: int) -> ca.Function:
         p_mat = q + a.T @ p_mat @ (a - b @ k_fb)
     s = rr + b.T @ p_mat @ b
     u0 = -ca.solve(s, b.T @ (p_mat @ (a @ x0 + c) + p_vec))
-    return ca.Function("lq_mpc", [x0, goal, theta, q_diag, r], [u0],
-                       ["x0", "goal", "theta", "q", "r"], ["u0"])
-
+    return ca.Function(
+        "lq_mpc", [x0, goal, theta, q_diag, r], [u0], ["x0", "goal", "theta", "q", "r"], ["u0"]
+    )

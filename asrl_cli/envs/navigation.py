@@ -78,20 +78,29 @@ class NavigationEnv(gym.Env):
         self._rows_per_barrier = [
             compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
-        row_group = np.concatenate([
-            np.full(r, compiled.gamma_groups.index(b.group))
-            for r, b in zip(self._rows_per_barrier, compiled.ego_plan.barriers)
-        ])
+        row_group = np.concatenate(
+            [
+                np.full(r, compiled.gamma_groups.index(b.group))
+                for r, b in zip(self._rows_per_barrier, compiled.ego_plan.barriers, strict=True)
+            ]
+        )
         inf = spec.safety.infeasible
         self.filter = SafetyFilter(
-            self.model.nu, row_group, len(compiled.gamma_groups),
-            mode=self.class_k.gamma, gamma_range=tuple(self.class_k.range),
-            decay_penalty=self.class_k.decay_penalty, slack_penalty=inf.slack_penalty,
+            self.model.nu,
+            row_group,
+            len(compiled.gamma_groups),
+            mode=self.class_k.gamma,
+            gamma_range=tuple(self.class_k.range),
+            decay_penalty=self.class_k.decay_penalty,
+            slack_penalty=inf.slack_penalty,
             policy=inf.policy,
-            input_weights=None if spec.safety.input_weights is None
+            input_weights=None
+            if spec.safety.input_weights is None
             else np.array(spec.safety.input_weights),
-            eps_abs=spec.safety.solver.eps_abs, eps_rel=spec.safety.solver.eps_rel,
-            max_iter=spec.safety.solver.max_iter, rho=spec.safety.solver.rho,
+            eps_abs=spec.safety.solver.eps_abs,
+            eps_rel=spec.safety.solver.eps_rel,
+            max_iter=spec.safety.solver.max_iter,
+            rho=spec.safety.solver.rho,
             polish=spec.safety.solver.polish,
         )
         # Controllers compiled to C once (cached on disk across processes).
@@ -101,8 +110,10 @@ class NavigationEnv(gym.Env):
             for role in ("ego", "others")
         }
         self._mpc_weights = {
-            role: (np.asarray(getattr(agents, role).nominal.state_weights, dtype=float),
-                   np.array([getattr(agents, role).nominal.input_weight]))
+            role: (
+                np.asarray(getattr(agents, role).nominal.state_weights, dtype=float),
+                np.array([getattr(agents, role).nominal.input_weight]),
+            )
             for role in ("ego", "others")
         }
         self._others_rows = sum(
@@ -110,7 +121,8 @@ class NavigationEnv(gym.Env):
         )
         self._project = (
             NativeFunction(build_projection(self.model.nu, self._others_rows))
-            if self._others_rows else None
+            if self._others_rows
+            else None
         )
         self.ep: Episode | None = None
         self.last_filter: FilterResult | None = None
@@ -132,7 +144,9 @@ class NavigationEnv(gym.Env):
         theta = np.empty((n, len(model.param_names)))
         theta[0] = model.params({k: sample(v, rng) for k, v in spec.agents.ego.params.items()})
         for i in range(1, n):
-            theta[i] = model.params({k: sample(v, rng) for k, v in spec.agents.others.params.items()})
+            theta[i] = model.params(
+                {k: sample(v, rng) for k, v in spec.agents.others.params.items()}
+            )
         theta_filter = theta[0].copy()
         for k, v in self.compiled.ego_plan.filter_params.items():
             theta_filter[model.param_names.index(k)] = v
@@ -147,23 +161,42 @@ class NavigationEnv(gym.Env):
         pair_owner = np.repeat(owners, n - 1)
         pair_other = np.array([j for i in owners for j in range(n) if j != i], dtype=int)
         self.ep = Episode(
-            n=n, x=x, goals=goals, theta=theta, theta_filter=theta_filter, u_lo=u_lo, u_hi=u_hi,
-            x_lo=x_lo, x_hi=x_hi, barrier_params=barrier_params, reactive=reactive,
-            start_distance=float(np.linalg.norm(goals[0] - starts[0])), target=target,
-            owners=owners, pair_owner=pair_owner, pair_other=pair_other,
+            n=n,
+            x=x,
+            goals=goals,
+            theta=theta,
+            theta_filter=theta_filter,
+            u_lo=u_lo,
+            u_hi=u_hi,
+            x_lo=x_lo,
+            x_hi=x_hi,
+            barrier_params=barrier_params,
+            reactive=reactive,
+            start_distance=float(np.linalg.norm(goals[0] - starts[0])),
+            target=target,
+            owners=owners,
+            pair_owner=pair_owner,
+            pair_other=pair_other,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
         self.work = self._workspace(self.ep)
         self.last_filter = None
         return self._observe(), {"n_agents": n, "d_s_others": self._others_param("D_s")}
 
-    def _workspace(self, ep: Episode) -> "_Workspace":
+    def _workspace(self, ep: Episode) -> _Workspace:
         """Buffers and views reused by every step of the episode: the compiled functions then
         see the same arrays each call and skip re-binding them (a few us per array)."""
         n, nu, model = ep.n, self.model.nu, self.model
         u_nom = np.zeros((n, nu))
-        w = _Workspace(u_nom=u_nom, u=np.zeros((n, nu)), x0=ep.x[0], u_nom0=u_nom[0],
-                       theta0=ep.theta[0], x_nbrs=ep.x[1:], theta_nbrs=ep.theta[1:])
+        w = _Workspace(
+            u_nom=u_nom,
+            u=np.zeros((n, nu)),
+            x0=ep.x[0],
+            u_nom0=u_nom[0],
+            theta0=ep.theta[0],
+            x_nbrs=ep.x[1:],
+            theta_nbrs=ep.theta[1:],
+        )
         w.mpc_views = {
             "ego": (ep.x[0:1], ep.target[0:1], ep.theta[0:1], u_nom[0:1]),
             "others": (ep.x[1:], ep.target[1:], ep.theta[1:], u_nom[1:]),
@@ -173,15 +206,18 @@ class NavigationEnv(gym.Env):
         w.h, w.h_next, w.grad = np.zeros(rows), np.zeros(rows), np.zeros((rows, nu))
         w.active = np.zeros(rows, dtype=bool)
         start = 0
-        for b, r in zip(self.compiled.ego_plan.barriers, self._rows_per_barrier):
+        for b, r in zip(self.compiled.ego_plan.barriers, self._rows_per_barrier, strict=True):
             sl = slice(start, start + (n - 1 if b.pairwise else 1))
             w.active[sl] = True
             # Output views into the QP's row arrays: the compiled rows land in place.
             w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
             start += r
         pairs, owners, m = ep.pair_owner.size, ep.owners.size, self._others_rows
-        w.pair_u, w.pair_xe, w.pair_xo = (np.zeros((pairs, nu)), np.zeros((pairs, model.nx)),
-                                          np.zeros((pairs, model.nx)))
+        w.pair_u, w.pair_xe, w.pair_xo = (
+            np.zeros((pairs, nu)),
+            np.zeros((pairs, model.nx)),
+            np.zeros((pairs, model.nx)),
+        )
         w.pair_params = {name: rows[ep.pair_owner] for name, rows in ep.barrier_params.items()}
         w.pair_rows = [np.zeros((pairs, 1)), np.zeros((pairs, 1)), np.zeros((pairs, nu))]
         w.pair_te, w.pair_to = ep.theta[ep.pair_owner], ep.theta[ep.pair_other]
@@ -190,8 +226,8 @@ class NavigationEnv(gym.Env):
         w.own_g, w.own_b = np.zeros((owners, m * nu)), np.zeros((owners, m))
         w.own_used = np.zeros((owners, m))
         col = 0
-        for b in self.compiled.others_plan.barriers:
-            w.own_used[:, col:col + n - 1] = 1.0
+        for _ in self.compiled.others_plan.barriers:  # all pairwise (checked at compile)
+            w.own_used[:, col : col + n - 1] = 1.0
             col += self.compiled.max_agents - 1
         w.own_lo, w.own_hi = ep.u_lo[ep.owners], ep.u_hi[ep.owners]
         return w
@@ -254,7 +290,7 @@ class NavigationEnv(gym.Env):
             return gamma_from_action(head, tuple(ck.range))
         return np.full(len(self.compiled.gamma_groups), ck.value)
 
-    def _sim_step(self, waypoint, gamma, stats: "_StepStats"):
+    def _sim_step(self, waypoint, gamma, stats: _StepStats):
         ep, w = self.ep, self.work
         self._nominal(waypoint)
         u = w.u
@@ -302,27 +338,40 @@ class NavigationEnv(gym.Env):
         g3 = w.own_g.reshape(n_own, -1, nu)
         col = 0
         for b in plan.barriers:
-            h, h_next, grad = b.rows_batch(w.pair_xe, w.pair_u, w.pair_xo, w.pair_params[b.name],
-                                           w.pair_te, w.pair_to, out=w.pair_rows)
+            h, h_next, grad = b.rows_batch(
+                w.pair_xe,
+                w.pair_u,
+                w.pair_xo,
+                w.pair_params[b.name],
+                w.pair_te,
+                w.pair_to,
+                out=w.pair_rows,
+            )
             rhs = (1 - plan.gamma) * h - h_next + (grad * w.pair_u).sum(axis=1)
-            g3[:, col:col + k] = grad.reshape(n_own, k, nu)
-            w.own_b[:, col:col + k] = rhs.reshape(n_own, k)
+            g3[:, col : col + k] = grad.reshape(n_own, k, nu)
+            w.own_b[:, col : col + k] = rhs.reshape(n_own, k)
             col += self.compiled.max_agents - 1
         np.take(u_nom, ep.owners, axis=0, out=w.own_u)
-        self._project.batch(w.own_u, w.own_g, w.own_b, w.own_used, w.own_lo, w.own_hi,
-                            out=[w.own_sol, w.own_feasible])
+        self._project.batch(
+            w.own_u,
+            w.own_g,
+            w.own_b,
+            w.own_used,
+            w.own_lo,
+            w.own_hi,
+            out=[w.own_sol, w.own_feasible],
+        )
         u[ep.owners] = w.own_sol
 
     def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
         ep, w, plan = self.ep, self.work, self.compiled.ego_plan
-        for b, out in zip(plan.barriers, w.ego_row_views):
+        for b, out in zip(plan.barriers, w.ego_row_views, strict=True):
             xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
             b.rows_batch(w.x0, w.u_nom0, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
         fallback = None
         if self.compiled.fallback_fn is not None:
             fallback = lambda: self.compiled.fallback_fn(ep.x[0], ep.theta[0]).full().ravel()  # noqa: E731
-        res = self.filter.solve(w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma,
-                                fallback=fallback)
+        res = self.filter.solve(w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma, fallback=fallback)
         self.qp_solve_us.append(res.solve_us)
         self.last_filter = res
         return res
@@ -332,15 +381,24 @@ class NavigationEnv(gym.Env):
     def _observe(self) -> np.ndarray:
         ep = self.ep
         p = ep.x[:, self._p]
-        v = ep.x[:, self._v] if self._v is not None and ep.x[:, self._v].shape[1] == 2 else np.zeros_like(p)
+        v = (
+            ep.x[:, self._v]
+            if self._v is not None and ep.x[:, self._v].shape[1] == 2
+            else np.zeros_like(p)
+        )
         obs = np.zeros(self.observation_space.shape, dtype=np.float32)
         obs[0:2] = ep.goals[0] - p[0]
         obs[2:4] = v[0]
         if ep.n > 1:
             order = 1 + np.argsort(np.linalg.norm(p[1:] - p[0], axis=1))[: self.k_neighbours]
-            rows = np.column_stack([
-                np.ones(order.size), p[order] - p[0], v[order] - v[0], ep.goals[order] - p[0],
-            ])
+            rows = np.column_stack(
+                [
+                    np.ones(order.size),
+                    p[order] - p[0],
+                    v[order] - v[0],
+                    ep.goals[order] - p[0],
+                ]
+            )
             obs[4 : 4 + rows.size] = rows.ravel()
         return obs
 

@@ -16,15 +16,21 @@ def bench_scenario(
 ) -> list[dict]:
     """Time `steps` RL steps per robot count with a fixed-gamma controller.
 
-    Also counts how often the ego's barrier is negative against the reactive robots (whose
-    motion the filter only predicts with a zero-input model)."""
-    largest = max(counts)
-    over = [*overrides, "safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}",
-            f"world.n_agents={largest}", f"world.max_agents={largest}"]
-    env = env_from_compiled(compile_file(scenario, over))
-    controller = BuiltinController(env)
+    The scenario keeps its own max_agents (QP rows, observation size) where the count fits,
+    and is widened to the count where it does not. Also counts how often the ego's barrier is
+    negative: the other robots do not move as the filter predicts (zero input)."""
+    over = [*overrides, "safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
+    base = compile_file(scenario, over)
     rows = []
     for n in counts:
+        if n > base.max_agents:
+            compiled = compile_file(
+                scenario, [*over, f"world.n_agents={n}", f"world.max_agents={n}"]
+            )
+        else:
+            compiled = base
+        env = env_from_compiled(compiled)
+        controller = BuiltinController(env)
         rl_times, sim_steps, negative, decisions = [], 0, 0, 0
         env.qp_solve_us.clear()
         seed = 0
@@ -45,16 +51,19 @@ def bench_scenario(
         rl = np.array(rl_times) * 1e3
         qp = np.array(env.qp_solve_us)
         per_sim = rl.sum() / sim_steps
-        rows.append({
-            "n_agents": n,
-            "rl_step_ms_median": float(np.median(rl)),
-            "rl_step_ms_p95": float(np.percentile(rl, 95)),
-            "env_step_ms_median": float(np.median(rl) / env.world.frame_skip),
-            "env_step_ms_mean": float(per_sim),
-            "qp_solve_us_median": float(np.median(qp)),
-            "qp_solve_us_p95": float(np.percentile(qp, 95)),
-            "rl_steps_per_s": float(1e3 / rl.mean()),
-            "h_negative_rate": negative / decisions,
-            "rl_steps": decisions,
-        })
+        rows.append(
+            {
+                "n_agents": n,
+                "rl_step_ms_median": float(np.median(rl)),
+                "rl_step_ms_p95": float(np.percentile(rl, 95)),
+                "env_step_ms_median": float(np.median(rl) / env.world.frame_skip),
+                "env_step_ms_mean": float(per_sim),
+                "qp_solve_us_median": float(np.median(qp)),
+                "qp_solve_us_p95": float(np.percentile(qp, 95)),
+                "rl_steps_per_s": float(1e3 / rl.mean()),
+                "h_negative_rate": negative / decisions,
+                "rl_steps": decisions,
+                "max_agents": compiled.max_agents,
+            }
+        )
     return rows

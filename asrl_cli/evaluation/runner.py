@@ -43,7 +43,9 @@ class BuiltinController:
         if n == 0:
             return np.zeros(0, dtype=np.float32)
         direction = obs[:2] / max(float(np.linalg.norm(obs[:2])), 1e-9)
-        return np.clip(direction * min(1.0, float(np.linalg.norm(obs[:2]))), -1, 1).astype(np.float32)
+        return np.clip(direction * min(1.0, float(np.linalg.norm(obs[:2]))), -1, 1).astype(
+            np.float32
+        )
 
 
 @dataclass
@@ -74,8 +76,9 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [int(c.generate_state(1)[0]) for c in children]
 
 
-def run_episode(env: gym.Env, controller: Controller, seed: int, index: int,
-                options: dict | None = None) -> EpisodeRecord:
+def run_episode(
+    env: gym.Env, controller: Controller, seed: int, index: int, options: dict | None = None
+) -> EpisodeRecord:
     obs, info = env.reset(seed=seed, options=options)
     controller.reset()
     total_r = total_c = 0.0
@@ -95,20 +98,34 @@ def run_episode(env: gym.Env, controller: Controller, seed: int, index: int,
         min_h = min(min_h, info["h_min"])
     dt = env.unwrapped.world.dt_s
     return EpisodeRecord(
-        episode=index, seed=seed, n_agents=env.unwrapped.ep.n, success=bool(info["success"]),
-        collision=bool(info["collision"]), timeout=bool(truncated), length_steps=length,
+        episode=index,
+        seed=seed,
+        n_agents=env.unwrapped.ep.n,
+        success=bool(info["success"]),
+        collision=bool(info["collision"]),
+        timeout=bool(truncated),
+        length_steps=length,
         sim_steps=info["steps"],
         time_to_arrival_s=info["steps"] * dt if info["success"] else float("nan"),
-        min_distance_m=float(info["min_distance"]), episode_return=total_r, episode_cost=total_c,
-        qp_solves=solves, qp_infeasible=infeasible, fallbacks=fallbacks,
-        mean_intervention=float(np.mean(interventions)), mean_gamma=float(np.mean(gammas)),
+        min_distance_m=float(info["min_distance"]),
+        episode_return=total_r,
+        episode_cost=total_c,
+        qp_solves=solves,
+        qp_infeasible=infeasible,
+        fallbacks=fallbacks,
+        mean_intervention=float(np.mean(interventions)),
+        mean_gamma=float(np.mean(gammas)),
         min_h=float(min_h),
     )
 
 
-def run_episodes(env: gym.Env, controller: Controller, seeds: Iterable[int],
-                 options: dict | None = None,
-                 on_episode: Callable[[EpisodeRecord], None] | None = None) -> list[EpisodeRecord]:
+def run_episodes(
+    env: gym.Env,
+    controller: Controller,
+    seeds: Iterable[int],
+    options: dict | None = None,
+    on_episode: Callable[[EpisodeRecord], None] | None = None,
+) -> list[EpisodeRecord]:
     records = []
     for i, seed in enumerate(seeds):
         rec = run_episode(env, controller, seed, i, options)
@@ -140,23 +157,31 @@ def mean_ci(values: np.ndarray, z: float = 1.96) -> tuple[float, float]:
     return (float(values.mean() - half), float(values.mean() + half))
 
 
-def summarize(records: list[EpisodeRecord], *, seed: int, scenario_sha256: str,
-              controller: str) -> dict:
+def summarize(
+    records: list[EpisodeRecord], *, seed: int, scenario_sha256: str, controller: str
+) -> dict:
     """The summary.json figures, each rate and mean with its 95 % interval."""
     n = len(records)
-    col = {f.name: np.array([getattr(r, f.name) for r in records], dtype=float)
-           for f in fields(EpisodeRecord)}
+    col = {
+        f.name: np.array([getattr(r, f.name) for r in records], dtype=float)
+        for f in fields(EpisodeRecord)
+    }
     out: dict = {"episodes": n, "controller": controller}
-    for key, name in (("success", "success_rate"), ("collision", "collision_rate"),
-                      ("timeout", "timeout_rate")):
+    for key, name in (
+        ("success", "success_rate"),
+        ("collision", "collision_rate"),
+        ("timeout", "timeout_rate"),
+    ):
         k = int(col[key].sum())
         out[name] = k / n if n else float("nan")
         out[f"{name}_ci95"] = wilson_ci(k, n)
-    for key, name in (("length_steps", "mean_length_steps"),
-                      ("time_to_arrival_s", "mean_time_to_arrival_s"),
-                      ("min_distance_m", "mean_min_distance_m"),
-                      ("episode_return", "mean_return"),
-                      ("mean_gamma", "mean_gamma")):
+    for key, name in (
+        ("length_steps", "mean_length_steps"),
+        ("time_to_arrival_s", "mean_time_to_arrival_s"),
+        ("min_distance_m", "mean_min_distance_m"),
+        ("episode_return", "mean_return"),
+        ("mean_gamma", "mean_gamma"),
+    ):
         v = col[key][np.isfinite(col[key])]
         out[name] = float(v.mean()) if v.size else float("nan")
         out[f"{name}_ci95"] = mean_ci(col[key])

@@ -33,7 +33,9 @@ class CompiledBarrier:
     h_text: str
     h_symbolic: ca.SX  # in terms of the symbols of value_fn, for `asrl compile`
     value_fn: ca.Function  # (x_ego, x_other, theta_b) -> h
-    row_fn: ca.Function  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
+    row_fn: (
+        ca.Function
+    )  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
     affine_in_u: bool  # h(f(x, u)) affine in u: the linearised row is exact
 
     def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
@@ -59,8 +61,9 @@ class CompiledBarrier:
         """Evaluate n (ego, other) pairs at once; arrays are (n, dim) (or 1-D: shared by all).
         Returns h (n,), h_next at u_nom (n,), gradient of h_next in u (n, nu). `out` may give
         three preallocated buffers of shapes (n, 1), (n, 1), (n, nu) to fill instead."""
-        h, h_next, grad = self.native_rows.batch(x_ego, u_nom, x_other, theta_b, theta_ego,
-                                                 theta_other, out=out)
+        h, h_next, grad = self.native_rows.batch(
+            x_ego, u_nom, x_other, theta_b, theta_ego, theta_other, out=out
+        )
         return h[:, 0], h_next[:, 0], grad
 
     def values_batch(self, x_ego, x_other, theta_b) -> np.ndarray:
@@ -115,9 +118,7 @@ def compile_barrier(
     h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
-    row_fn = ca.Function(
-        "row", [x_e, u, x_o, theta_b, theta_e, theta_o], [h, h_next, grad.T]
-    )
+    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [h, h_next, grad.T])
     return CompiledBarrier(
         name=spec.name,
         group=spec.gamma,

@@ -115,31 +115,48 @@ def compile_scenario(loaded: LoadedScenario) -> CompiledScenario:
     if ego_model is None or other_model is None:
         ctx.raise_if_any()
     if spec.agents.ego.dynamics != spec.agents.others.dynamics:
-        ctx.error(("agents", "others", "dynamics"),
-                  "the navigation world needs one dynamics model for all robots "
-                  f"(ego uses '{spec.agents.ego.dynamics}'); params may differ per agent")
+        ctx.error(
+            ("agents", "others", "dynamics"),
+            "the navigation world needs one dynamics model for all robots "
+            f"(ego uses '{spec.agents.ego.dynamics}'); params may differ per agent",
+        )
     _check_navigation_model(ego_model, ctx)
     for role in ("ego", "others"):
         agent = getattr(spec.agents, role)
-        ctx.guard(("agents", role, "params"),
-                  lambda a=agent: ego_model.params({k: 0.0 for k in a.params}))
-        ctx.guard(("agents", role, "safety", "filter_model"),
-                  lambda a=agent: ego_model.params(a.safety.filter_model))
+        ctx.guard(
+            ("agents", role, "params"), lambda a=agent: ego_model.params({k: 0.0 for k in a.params})
+        )
+        ctx.guard(
+            ("agents", role, "safety", "filter_model"),
+            lambda a=agent: ego_model.params(a.safety.filter_model),
+        )
         weights = agent.nominal.state_weights
         if len(weights) != ego_model.nx:
-            ctx.error(("agents", role, "nominal", "state_weights"),
-                      f"needs {ego_model.nx} values (one per state), got {len(weights)}")
+            ctx.error(
+                ("agents", role, "nominal", "state_weights"),
+                f"needs {ego_model.nx} values (one per state), got {len(weights)}",
+            )
 
     barriers: dict[str, CompiledBarrier] = {}
     by_name = {b.name: (i, b) for i, b in enumerate(spec.safety.barriers)}
     for i, b in enumerate(spec.safety.barriers):
-        compiled = compile_barrier(b, ego_model, other_model, spec.safety.other_prediction, ctx,
-                                   ("safety", "barriers", i))
+        compiled = compile_barrier(
+            b, ego_model, other_model, spec.safety.other_prediction, ctx, ("safety", "barriers", i)
+        )
         if compiled is not None:
             barriers[b.name] = compiled
 
-    plans = {role: _plan(getattr(spec.agents, role), role, barriers, by_name, ctx)
-             for role in ("ego", "others")}
+    plans = {
+        role: _plan(getattr(spec.agents, role), role, barriers, by_name, ctx)
+        for role in ("ego", "others")
+    }
+    for j, b in enumerate(plans["others"].barriers):
+        if not b.pairwise:
+            ctx.error(
+                ("agents", "others", "safety", "barriers", j),
+                f"barrier '{b.name}' is not `for_each: other`: the other robots' filters "
+                "take pairwise barriers only",
+            )
     if plans["others"].barriers and plans["others"].gamma is None:
         ctx.error(("agents", "others", "safety"), "others enforce barriers: set their `gamma`")
     groups = list(dict.fromkeys(b.group for b in plans["ego"].barriers))
@@ -153,8 +170,13 @@ def compile_scenario(loaded: LoadedScenario) -> CompiledScenario:
     fallback = _fallback(spec, ego_model, ctx)
     ctx.raise_if_any()
     return CompiledScenario(
-        loaded=loaded, model=ego_model, ego_plan=plans["ego"], others_plan=plans["others"],
-        gamma_groups=groups, max_agents=max_agents, fallback_fn=fallback,
+        loaded=loaded,
+        model=ego_model,
+        ego_plan=plans["ego"],
+        others_plan=plans["others"],
+        gamma_groups=groups,
+        max_agents=max_agents,
+        fallback_fn=fallback,
     )
 
 
@@ -175,13 +197,16 @@ def _plan(agent: Agent, role: str, barriers, by_name, ctx: CompileContext) -> Ag
         elif name in barriers:
             chosen.append(barriers[name])
     # Params of barriers that failed to compile still count: their error is already reported.
-    known_params = {p for name in agent.safety.barriers if name in by_name
-                    for p in by_name[name][1].params}
+    known_params = {
+        p for name in agent.safety.barriers if name in by_name for p in by_name[name][1].params
+    }
     for key in agent.safety.params:
         if key not in known_params:
-            ctx.error((*path, "params", key),
-                      f"no barrier of this agent has a parameter '{key}' "
-                      f"(known: {', '.join(sorted(known_params)) or 'none'})")
+            ctx.error(
+                (*path, "params", key),
+                f"no barrier of this agent has a parameter '{key}' "
+                f"(known: {', '.join(sorted(known_params)) or 'none'})",
+            )
     active = None
     if agent.safety.active_if is not None and chosen:
         b = chosen[0]
@@ -191,8 +216,11 @@ def _plan(agent: Agent, role: str, barriers, by_name, ctx: CompileContext) -> Ag
         if cond is not None:
             active = ca.Function("active_if", [sym], [cond])
     return AgentSafetyPlan(
-        barriers=chosen, params=dict(agent.safety.params), active_if=active,
-        gamma=agent.safety.gamma, filter_params=dict(agent.safety.filter_model),
+        barriers=chosen,
+        params=dict(agent.safety.params),
+        active_if=active,
+        gamma=agent.safety.gamma,
+        filter_params=dict(agent.safety.filter_model),
     )
 
 
@@ -201,8 +229,9 @@ def _fallback(spec, model: CompiledModel, ctx: CompileContext) -> ca.Function | 
     exprs = spec.safety.infeasible.fallback
     x = ca.SX.sym("x", model.nx)
     theta = ca.SX.sym("theta", len(model.param_names))
-    ns = Namespace(values={**model.state.split(x),
-                           **{n: theta[i] for i, n in enumerate(model.param_names)}})
+    ns = Namespace(
+        values={**model.state.split(x), **{n: theta[i] for i, n in enumerate(model.param_names)}}
+    )
     parts = []
     for name, size in model.input.sizes.items():
         path = ("safety", "infeasible", "fallback", name)
@@ -220,6 +249,8 @@ def _fallback(spec, model: CompiledModel, ctx: CompileContext) -> ca.Function | 
         parts.append(e)
     for name in exprs:
         if name not in model.input.sizes:
-            ctx.error(("safety", "infeasible", "fallback", name),
-                      f"'{name}' is not an input (inputs: {', '.join(model.input.sizes)})")
+            ctx.error(
+                ("safety", "infeasible", "fallback", name),
+                f"'{name}' is not an input (inputs: {', '.join(model.input.sizes)})",
+            )
     return ca.Function("fallback", [x, theta], [ca.vertcat(*parts)])

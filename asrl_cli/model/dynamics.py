@@ -49,6 +49,7 @@ class Layout:
 @dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
 class CompiledModel:
     """A discrete-time model x+ = F(x, u, theta) with bounds that may depend on theta."""
+
     # (linearisations for controllers are built from step_fn where they are needed: mpc.py)
 
     name: str
@@ -75,9 +76,8 @@ class CompiledModel:
         theta = self.param_defaults.copy()
         for key, value in (overrides or {}).items():
             if key not in self.param_names:
-                raise ValueError(
-                    f"unknown parameter '{key}' of model {self.name} (known: {', '.join(self.param_names)})"
-                )
+                known = ", ".join(self.param_names)
+                raise ValueError(f"unknown parameter '{key}' of model {self.name} (known: {known})")
             theta[self.param_names.index(key)] = value
         return theta
 
@@ -121,9 +121,13 @@ def compile_model(
 ) -> CompiledModel | None:
     """Compile the ODE, integrator, linearisation and bounds of one model."""
     state, inputs = Layout(dict(spec.state)), Layout(dict(spec.input))
-    clash = set(state.sizes) & set(inputs.sizes) | (set(state.sizes) | set(inputs.sizes)) & set(spec.params)
+    clash = set(state.sizes) & set(inputs.sizes) | (set(state.sizes) | set(inputs.sizes)) & set(
+        spec.params
+    )
     if clash:
-        ctx.error(path, f"names used twice among state, input and params: {', '.join(sorted(clash))}")
+        ctx.error(
+            path, f"names used twice among state, input and params: {', '.join(sorted(clash))}"
+        )
         return None
     x = ca.SX.sym("x", state.dim)
     u = ca.SX.sym("u", inputs.dim)
@@ -148,7 +152,9 @@ def compile_model(
         if rhs.shape == (1, 1) and size > 1:
             rhs = ca.repmat(rhs, size, 1)
         if rhs.shape != (size, 1):
-            ctx.error((*path, "ode", name), f"has size {rhs.shape[0]}, state '{name}' has size {size}")
+            ctx.error(
+                (*path, "ode", name), f"has size {rhs.shape[0]}, state '{name}' has size {size}"
+            )
             continue
         parts.append(rhs)
     bound_exprs = _bounds(spec, state, inputs, ns, ca.vertcat(x, u), ctx, path)

@@ -114,16 +114,24 @@ class SafetyFilter:
         self._u_lo, self._u_hi = np.full(nu, -np.inf), np.full(nu, np.inf)
         self.solver = osqp.OSQP()
         self.solver.setup(
-            sp.diags(p_diag, format="csc"), q, a, self._lower, self._upper,
-            verbose=False, warm_starting=True, polishing=polish, rho=rho,
-            eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
+            sp.diags(p_diag, format="csc"),
+            q,
+            a,
+            self._lower,
+            self._upper,
+            verbose=False,
+            warm_starting=True,
+            polishing=polish,
+            rho=rho,
+            eps_abs=eps_abs,
+            eps_rel=eps_rel,
+            max_iter=max_iter,
         )
         self._core = getattr(self.solver, "_solver", None)
 
     def reset(self) -> None:
         """Forget the warm start, so an episode's solutions do not depend on the previous one."""
-        self.solver.warm_start(x=np.zeros(self.nu + self.n_gvars + self.nr),
-                               y=np.zeros(self.n_con))
+        self.solver.warm_start(x=np.zeros(self.nu + self.n_gvars + self.nr), y=np.zeros(self.n_con))
         self.solver.update_settings(rho=self.rho)  # adaptive rho drifts within an episode
 
     def set_input_bounds(self, u_lo: np.ndarray, u_hi: np.ndarray) -> None:
@@ -195,9 +203,17 @@ class SafetyFilter:
         use_fallback = infeasible and (self.policy == "brake" or not ok)
         u = self._fallback_input(fallback) if use_fallback else u_qp
         return FilterResult(
-            u=u, u_qp=u_qp, slack=slack, gamma=np.array(g_used, dtype=float),
-            status=status, iterations=iterations, solve_us=solve_us,
-            infeasible=infeasible, fallback=use_fallback, h=h, active=active,
+            u=u,
+            u_qp=u_qp,
+            slack=slack,
+            gamma=np.array(g_used, dtype=float),
+            status=status,
+            iterations=iterations,
+            solve_us=solve_us,
+            infeasible=infeasible,
+            fallback=use_fallback,
+            h=h,
+            active=active,
         )
 
     def _solve(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
@@ -212,8 +228,7 @@ class SafetyFilter:
             res = self.solver.solve(raise_error=False)
             solve_us = (time.perf_counter() - t0) * 1e6
             return res.x, res.info.status_val, res.info.status, int(res.info.iter), solve_us
-        core.update_data_vec(q=q, l=np.maximum(lower, -OSQP_INFTY),
-                             u=np.minimum(upper, OSQP_INFTY))
+        core.update_data_vec(q=q, l=np.maximum(lower, -OSQP_INFTY), u=np.minimum(upper, OSQP_INFTY))
         core.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
         t0 = time.perf_counter()
         core.solve()
@@ -231,7 +246,15 @@ class SafetyFilter:
             raise InfeasibleSafetyError(f"safety QP could not be solved: {status}")
         u = self._fallback_input(fallback)
         return FilterResult(
-            u=u, u_qp=u_ref.copy(), slack=np.zeros(self.nr), gamma=gamma, status=status,
-            iterations=0, solve_us=0.0, infeasible=True, fallback=True,
-            h=np.where(active, np.nan_to_num(h), 0.0), active=np.asarray(active, bool),
+            u=u,
+            u_qp=u_ref.copy(),
+            slack=np.zeros(self.nr),
+            gamma=gamma,
+            status=status,
+            iterations=0,
+            solve_us=0.0,
+            infeasible=True,
+            fallback=True,
+            h=np.where(active, np.nan_to_num(h), 0.0),
+            active=np.asarray(active, bool),
         )

@@ -57,8 +57,12 @@ def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
             candidates.append((ca.vertcat(x, y), ok))
 
     def worst_violation(point: ca.SX) -> ca.SX:
-        v = [ca.if_else(used[r], rhs[r] - ca.dot(g[r], point) - FEAS_TOL * (1 + ca.fabs(rhs[r])),
-                        -BIG) for r in range(m)]
+        v = [
+            ca.if_else(
+                used[r], rhs[r] - ca.dot(g[r], point) - FEAS_TOL * (1 + ca.fabs(rhs[r])), -BIG
+            )
+            for r in range(m)
+        ]
         return ca.mmax(ca.vertcat(*v))
 
     best_u, best_score = u0, ca.SX(BIG)
@@ -76,5 +80,10 @@ def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
         fb_score = ca.if_else(less, worst, fb_score)
     any_feasible = best_score < BIG
     u = ca.if_else(any_feasible, best_u, fb_u)
-    return ca.Function("project", [u0, g_in, b_in, used_in, lo, hi], [u, any_feasible],
-                       ["u0", "G", "b", "used", "lo", "hi"], ["u", "feasible"])
+    return ca.Function(
+        "project",
+        [u0, g_in, b_in, used_in, lo, hi],
+        [u, any_feasible],
+        ["u0", "G", "b", "used", "lo", "hi"],
+        ["u", "feasible"],
+    )

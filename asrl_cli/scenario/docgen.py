@@ -125,7 +125,9 @@ def generate() -> str:
         parts.append("| key | type | default | meaning |\n|---|---|---|---|\n")
         for name, field in model.model_fields.items():
             desc = (field.description or "").replace("\n", " ").replace("|", "\\|")
-            parts.append(f"| `{name}` | {_type_name(field.annotation)} | {_default(field)} | {desc} |\n")
+            parts.append(
+                f"| `{name}` | {_type_name(field.annotation)} | {_default(field)} | {desc} |\n"
+            )
     parts.append("\n" + EXPRESSIONS)
     for spec in FUNCTIONS.values():
         parts.append(f"| `{spec.signature}` | {spec.doc} |\n")
@@ -136,10 +138,12 @@ def generate() -> str:
 
 def _builtin_models() -> str:
     library = Path(__file__).resolve().parents[1] / "model" / "library"
-    lines = ["\n## Built-in dynamics models\n\n",
-             "Written in the same form as a user's model (`dynamics: {name: {state: ..., "
-             "input: ..., ode: ...}}`); use one with `dynamics: {robot: {model: NAME, params: "
-             "{...}}}`.\n\n| model | file |\n|---|---|\n"]
+    lines = [
+        "\n## Built-in dynamics models\n\n",
+        "Written in the same form as a user's model (`dynamics: {name: {state: ..., "
+        "input: ..., ode: ...}}`); use one with `dynamics: {robot: {model: NAME, params: "
+        "{...}}}`.\n\n| model | file |\n|---|---|\n",
+    ]
     for path in sorted(library.glob("*.yaml")):
         lines.append(f"| `{path.stem}` | `asrl_cli/model/library/{path.name}` |\n")
     return "".join(lines)

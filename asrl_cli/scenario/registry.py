@@ -35,8 +35,14 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
             return candidate
     known = ", ".join(shipped_scenarios())
     raise ScenarioError(
-        [Problem(None, "", f"no scenario '{name_or_path}': not a file, nor a shipped scenario "
-                 f"(shipped: {known})")]
+        [
+            Problem(
+                None,
+                "",
+                f"no scenario '{name_or_path}': not a file, nor a shipped scenario "
+                f"(shipped: {known})",
+            )
+        ]
     )
 
 

@@ -29,7 +29,9 @@ class Strict(BaseModel):
 class Choice(Strict):
     """Pick one of the listed values uniformly, once per episode."""
 
-    choice: list[float] = Field(min_length=1, description="Values to pick from (repeat a value to weight it).")
+    choice: list[float] = Field(
+        min_length=1, description="Values to pick from (repeat a value to weight it)."
+    )
 
 
 class Uniform(Strict):
@@ -126,7 +128,9 @@ class NavigationWorld(Strict):
         description="Number of robots including the ego, sampled per episode (notes 2.1).",
     )
     max_agents: int | None = Field(
-        None, ge=2, description="Upper bound used to size observations and QP rows "
+        None,
+        ge=2,
+        description="Upper bound used to size observations and QP rows "
         "(default: the largest n_agents). reset(options={'n_agents': n}) may not exceed it.",
     )
     start_separation_m: float = Field(8.0, ge=0, description="Minimum distance between starts.")
@@ -160,7 +164,9 @@ class Nominal(Strict):
         description="goal: drive to the agent's goal (ablation mode). waypoint: the policy "
         "chooses a waypoint offset in [-1, 1]^2 x waypoint_range_m (end-to-end mode).",
     )
-    horizon: int = Field(12, ge=1, description="MPC horizon in steps (notes 2.5: ego 10, others 12).")
+    horizon: int = Field(
+        12, ge=1, description="MPC horizon in steps (notes 2.5: ego 10, others 12)."
+    )
     state_weights: list[float] = Field(
         [10.0, 10.0, 1.0, 1.0], description="Diagonal of Q (paper appendix)."
     )
@@ -176,11 +182,12 @@ class AgentSafety(Strict):
         None, gt=0, le=1, description="Fixed gamma for a non-ego agent (notes 2.3: 0.8)."
     )
     params: dict[str, Sampled] = Field(
-        default_factory=dict, description="Overrides of barrier params for this agent, sampled "
-        "per agent per episode.",
+        default_factory=dict,
+        description="Overrides of barrier params for this agent, sampled per agent per episode.",
     )
     active_if: Expression | None = Field(
-        None, description="Condition over the sampled params: the filter is used only if true "
+        None,
+        description="Condition over the sampled params: the filter is used only if true "
         "(e.g. 'D_s > 0': robots with D_s = 0 are not reactive).",
     )
     filter_model: dict[str, float] = Field(
@@ -192,7 +199,9 @@ class AgentSafety(Strict):
 
 class Agent(Strict):
     dynamics: str = Field(description="A key of `dynamics:` or a built-in model name.")
-    params: dict[str, Sampled] = Field(default_factory=dict, description="Dynamics param overrides.")
+    params: dict[str, Sampled] = Field(
+        default_factory=dict, description="Dynamics param overrides."
+    )
     nominal: Nominal = Field(default_factory=Nominal)
     safety: AgentSafety = Field(default_factory=AgentSafety)
 
@@ -233,7 +242,9 @@ class ClassK(Strict):
         "is a QP variable in `range` penalised towards `value`. adaptive: the policy outputs "
         "gamma per group in [-1, 1], mapped onto `range`.",
     )
-    value: float | None = Field(None, gt=0, le=1, description="gamma for fixed / nominal gamma for OD-CBF.")
+    value: float | None = Field(
+        None, gt=0, le=1, description="gamma for fixed / nominal gamma for OD-CBF."
+    )
     range: tuple[float, float] = Field(
         (0.01, 1.0), description="[gamma_min, gamma_max] (authors' configs: [0.01, 1.0])."
     )
@@ -260,7 +271,8 @@ class Infeasible(Strict):
         "brake: apply `fallback`. raise: stop the episode with an error.",
     )
     slack_penalty: float = Field(
-        100.0, gt=0,
+        100.0,
+        gt=0,
         description="L1 price of each barrier row's violation. Rows are scaled to a unit "
         "gradient in u, so the violation is measured in input units; the penalty is exact (no "
         "slack whenever the constraints can hold) once it exceeds the rows' multipliers, which "
@@ -282,7 +294,9 @@ class Solver(Strict):
     rho: float = Field(1.0, gt=0, description="osqp ADMM step (1.0 halved iterations here).")
     polish: bool = Field(True, description="osqp solution polishing (exact active-set solve).")
     sqp_iterations: int = Field(
-        0, ge=0, description="Re-linearise barrier rows at the last solution this many times "
+        0,
+        ge=0,
+        description="Re-linearise barrier rows at the last solution this many times "
         "(useful only when h(f(x, u)) is not affine in u).",
     )
 
@@ -307,7 +321,9 @@ class Safety(Strict):
 
 class Observation(Strict):
     neighbours: int | None = Field(
-        None, ge=0, description="k closest agents observed (default: max_agents - 1). Rows are "
+        None,
+        ge=0,
+        description="k closest agents observed (default: max_agents - 1). Rows are "
         "zero-padded and carry a 1/0 presence flag.",
     )
 
@@ -326,8 +342,8 @@ class Scenario(Strict):
     description: str = Field("", description="Free text for people.")
     world: World
     dynamics: dict[str, DynamicsRef | DynamicsModel] = Field(
-        default_factory=dict, description="Named dynamics: a built-in with overrides, or a "
-        "model written inline.",
+        default_factory=dict,
+        description="Named dynamics: a built-in with overrides, or a model written inline.",
     )
     agents: Agents
     safety: Safety

@@ -13,7 +13,9 @@ def border_point(rng: np.random.Generator, size: float) -> np.ndarray:
     return np.array([edge, free]) if rng.random() < 0.5 else np.array([free, edge])
 
 
-def spawn(rng: np.random.Generator, n: int, world: NavigationWorld) -> tuple[np.ndarray, np.ndarray]:
+def spawn(
+    rng: np.random.Generator, n: int, world: NavigationWorld
+) -> tuple[np.ndarray, np.ndarray]:
     """Starts and goals on the border, by rejection sampling with the declared separations.
 
     After `sample_tries` failed draws the last draw is kept (as the authors' sampler does), so a
@@ -29,7 +31,9 @@ def spawn(rng: np.random.Generator, n: int, world: NavigationWorld) -> tuple[np.
         for _ in range(world.sample_tries):
             g = border_point(rng, world.arena_m)
             far_from_start = np.linalg.norm(g - s) >= world.goal_distance_from_start_m
-            apart = i == 0 or np.min(np.linalg.norm(goals[:i] - g, axis=1)) >= world.goal_separation_m
+            apart = (
+                i == 0 or np.min(np.linalg.norm(goals[:i] - g, axis=1)) >= world.goal_separation_m
+            )
             if far_from_start and apart:
                 break
         goals[i] = g
