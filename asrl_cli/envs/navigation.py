@@ -124,6 +124,8 @@ class NavigationEnv(gym.Env):
             if self._others_rows
             else None
         )
+        exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
+        self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
         self.ep: Episode | None = None
         self.last_filter: FilterResult | None = None
         self.qp_solve_us: list[float] = []  # every ego QP solve time, for benchmarks
@@ -363,15 +365,30 @@ class NavigationEnv(gym.Env):
         )
         u[ep.owners] = w.own_sol
 
-    def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
-        ep, w, plan = self.ep, self.work, self.compiled.ego_plan
-        for b, out in zip(plan.barriers, w.ego_row_views, strict=True):
+    def _ego_rows(self, u_lin: np.ndarray) -> None:
+        """The ego's barrier rows linearised at u_lin, written into the QP's row buffers."""
+        ep, w = self.ep, self.work
+        for b, out in zip(self.compiled.ego_plan.barriers, w.ego_row_views, strict=True):
             xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
-            b.rows_batch(w.x0, w.u_nom0, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
+            b.rows_batch(w.x0, u_lin, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
+
+    def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
+        ep, w = self.ep, self.work
         fallback = None
         if self.compiled.fallback_fn is not None:
             fallback = lambda: self.compiled.fallback_fn(ep.x[0], ep.theta[0]).full().ravel()  # noqa: E731
+        self._ego_rows(w.u_nom0)
         res = self.filter.solve(w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma, fallback=fallback)
+        # SQP refinement: rows of barriers that are not affine in u are re-linearised at the
+        # last solution (exact rows need none, so this is skipped for them).
+        for _ in range(self._sqp_iterations):
+            if res.fallback:
+                break
+            u_lin = res.u_qp.copy()
+            self._ego_rows(u_lin)
+            res = self.filter.solve(
+                w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma, fallback=fallback, u_lin=u_lin
+            )
         self.qp_solve_us.append(res.solve_us)
         self.last_filter = res
         return res

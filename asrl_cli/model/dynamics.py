@@ -162,7 +162,13 @@ def compile_model(
         return None
 
     f = ca.Function("f", [x, u, theta], [ca.vertcat(*parts)])
-    x_next = _integrate(f, x, u, theta, dt_s, spec.integrator)
+    substeps = _substeps(spec.dt_s, dt_s)
+    if substeps is None:
+        ctx.error((*path, "dt_s"), f"must divide the world step {dt_s:g} s, got {spec.dt_s:g} s")
+        return None
+    x_next = x
+    for _ in range(substeps):  # input held over the world step (zero-order hold)
+        x_next = _integrate(f, x_next, u, theta, dt_s / substeps, spec.integrator)
     step = ca.Function("step", [x, u, theta], [x_next], ["x", "u", "theta"], ["x_next"])
     bounds = ca.Function("bounds", [theta], list(bound_exprs))
     return CompiledModel(
@@ -177,6 +183,14 @@ def compile_model(
         bounds_fn=bounds,
         ode_text={k: str(v) for k, v in spec.ode.items()},
     )
+
+
+def _substeps(model_dt: float | None, world_dt: float) -> int | None:
+    """How many integration steps make one world step; None if they do not fit exactly."""
+    if model_dt is None:
+        return 1
+    k = round(world_dt / model_dt)
+    return k if k >= 1 and abs(k * model_dt - world_dt) <= 1e-9 * world_dt else None
 
 
 def _integrate(f: ca.Function, x, u, theta, dt: float, method: str) -> ca.SX:

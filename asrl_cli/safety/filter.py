@@ -150,14 +150,16 @@ class SafetyFilter:
         active: np.ndarray,
         gamma: np.ndarray,
         fallback: Callable[[], np.ndarray] | None = None,
+        u_lin: np.ndarray | None = None,
     ) -> FilterResult:
         """Project u_nom. Rows r with active[r] False are ignored (their data must be finite,
         e.g. zero). `gamma` is per group: the fixed or adaptive value, or the nominal value for
-        OD-CBF. `fallback` gives the brake input, evaluated only when it is needed."""
+        OD-CBF. `fallback` gives the brake input, evaluated only when it is needed. The rows
+        (h_next, grad) are a linearisation at `u_lin` (default: u_nom clipped to the bounds)."""
         nu, nr, ng = self.nu, self.nr, self.n_gvars
         u_lo, u_hi = self._u_lo, self._u_hi
         u_nom = np.asarray(u_nom, dtype=float)
-        u_ref = np.minimum(np.maximum(u_nom, u_lo), u_hi)
+        u_ref = np.minimum(np.maximum(u_nom if u_lin is None else u_lin, u_lo), u_hi)
         gamma = np.asarray(gamma, dtype=float)
         on = active.astype(float)
         if not np.isfinite(h @ h + h_next @ h_next + grad.ravel() @ grad.ravel() + u_ref @ u_ref):
@@ -165,7 +167,7 @@ class SafetyFilter:
             return self._failed(u_ref, h, active, gamma, fallback, "non-finite barrier data")
         h = h * on
         grad = grad * on[:, None]
-        offset = h_next * on - grad @ u_ref  # linearisation at the (clipped) nominal input
+        offset = h_next * on - grad @ u_ref  # h_next(u) ~ offset + grad u around u_ref
         # Rows are scaled to unit gradient norm every step (osqp's own scaling is fixed at
         # set-up): every slack is then a violation in input units, priced by slack_penalty.
         norm = np.sqrt(np.einsum("ri,ri->r", grad, grad))

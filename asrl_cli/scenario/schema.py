@@ -100,6 +100,12 @@ class DynamicsModel(Strict):
         "and of every controller; states are clipped after each step.",
     )
     integrator: Literal["euler", "rk4"] = Field("euler", description="Discretisation of `ode`.")
+    dt_s: float | None = Field(
+        None,
+        gt=0,
+        description="Integration step. Default: the world's step. A smaller one "
+        "must divide it: the model then takes world dt / dt_s integration steps per step.",
+    )
 
 
 class DynamicsRef(Strict):
