@@ -131,18 +131,21 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
         console.print(f"  d{name}/dt = {text}", markup=False)
     env = env_from_compiled(compiled)
     bt = Table(title="barriers")
-    for col in ("name", "group", "per", "rows", "h(x) (casadi)", "h(f(x,u)) affine in u"):
+    for col in ("name", "group", "per", "QP rows", "casadi nodes", "h(f(x, u)) affine in u"):
         bt.add_column(col)
     for b, rows in zip(compiled.ego_plan.barriers, env._rows_per_barrier, strict=True):
-        bt.add_row(
-            b.name,
-            b.group,
-            "neighbour" if b.pairwise else "ego",
-            str(rows),
-            str(b.h_symbolic),
-            "yes (exact rows)" if b.affine_in_u else "no (linearised)",
-        )
+        affine = "yes: rows are exact" if b.affine_in_u else "no: linearised (see sqp_iterations)"
+        nodes = str(b.value_fn.n_nodes())
+        per = "neighbour" if b.pairwise else "ego"
+        bt.add_row(b.name, b.group, per, str(rows), nodes, affine)
     console.print(bt)
+    for b in compiled.ego_plan.barriers:
+        params = ", ".join(
+            f"{k}={v:g}" for k, v in zip(b.param_names, b.param_defaults, strict=True)
+        )
+        console.print(f"  {b.name}: h = {b.h_text}   [{params}]", markup=False)
+        for name, text in b.where_text.items():
+            console.print(f"      {name} = {text}", markup=False)
     f = env.filter
     ck = compiled.spec.safety.class_k
     console.print(

@@ -31,6 +31,7 @@ class CompiledBarrier:
     param_names: list[str]
     param_defaults: np.ndarray
     h_text: str
+    where_text: dict[str, str]
     h_symbolic: ca.SX  # in terms of the symbols of value_fn, for `asrl compile`
     value_fn: ca.Function  # (x_ego, x_other, theta_b) -> h
     row_fn: (
@@ -126,6 +127,7 @@ def compile_barrier(
         param_names=names,
         param_defaults=np.array([spec.params[n] for n in names], dtype=float),
         h_text=str(spec.h),
+        where_text={k: str(v) for k, v in spec.where.items()},
         h_symbolic=h,
         value_fn=value_fn,
         row_fn=row_fn,
