@@ -47,7 +47,8 @@ def user_errors(fn):
         except ScenarioError as exc:
             report(str(exc))
             raise typer.Exit(2) from None
-        except (ValueError, FileNotFoundError) as exc:
+        except (ValueError, FileNotFoundError, FileExistsError) as exc:
+            # ValueError includes refused policy files and mismatched spaces.
             report(f"error: {exc}")
             raise typer.Exit(2) from None
 
@@ -177,6 +178,8 @@ def eval_cmd(
     od_cbf: Annotated[
         float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")
     ] = None,
+    policy: Annotated[Path | None, typer.Option(help="A trained policy file (.pt).")] = None,
+    stochastic: Annotated[bool, typer.Option(help="Sample the policy's actions.")] = False,
     episodes: Annotated[int, typer.Option(min=1)] = 100,
     seed: int = 0,
     n_agents: Annotated[int | None, typer.Option(help="Force the number of robots.")] = None,
@@ -189,17 +192,33 @@ def eval_cmd(
     from asrl_cli.envs.factory import compile_file, env_from_compiled
     from asrl_cli.evaluation.runner import (
         BuiltinController,
+        PolicyController,
         episode_seeds,
         run_episodes,
         summarize,
         write_results,
     )
 
+    if policy is not None and (gamma is not None or od_cbf is not None):
+        raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
     overrides = [*(set_ or []), *_gamma_overrides(gamma, od_cbf)]
     compiled = compile_file(scenario, overrides)
     env = env_from_compiled(compiled)
-    controller = BuiltinController(env)
-    label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
+    if policy is not None:
+        from asrl_cli.rl import LoadedPolicy
+
+        loaded = LoadedPolicy.load(policy)
+        env = loaded.wrap_env(env)
+        loaded.check_spaces(env.observation_space, env.action_space)
+        controller = PolicyController(loaded, deterministic=not stochastic)
+        if stochastic:
+            import torch
+
+            torch.manual_seed(seed)  # sampled actions are reproducible too
+        label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
+    else:
+        controller = BuiltinController(env)
+        label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
     seeds = episode_seeds(seed, episodes)
     options = {"n_agents": n_agents} if n_agents else None
     with _progress() as progress:
@@ -240,6 +259,54 @@ def _print_summary(summary: dict, title: str) -> None:
         ci_text = f"[{ci[0]:.3f}, {ci[1]:.3f}]" if ci else ""
         t.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value), ci_text)
     console.print(t)
+
+
+@app.command()
+@user_errors
+def train(
+    scenario: Annotated[str | None, typer.Argument(help="Scenario file or shipped name.")] = None,
+    steps: Annotated[int | None, typer.Option(help="training.total_steps (env steps).")] = None,
+    seed: Annotated[int | None, typer.Option(help="training.seed.")] = None,
+    resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
+    runs: Annotated[Path, typer.Option(help="Where new run directories go.")] = Path("runs"),
+    progress: Annotated[bool, typer.Option(help="Live progress display.")] = True,
+    set_: SetOption = None,
+) -> None:
+    """Train an ASRL policy (PPO + PID-Lagrangian) with the scenario's `training:` block."""
+    from asrl_cli.rl import session
+
+    if resume is not None:
+        if scenario is not None or set_:
+            raise ValueError("--resume continues a run with its own scenario: give no other one")
+        result = session.resume(resume, total_steps=steps, progress=progress)
+    else:
+        if scenario is None:
+            raise ValueError("give a scenario to train, or --resume RUN_DIR")
+        overrides = list(set_ or [])
+        if steps is not None:
+            overrides.append(f"training.total_steps={steps}")
+        if seed is not None:
+            overrides.append(f"training.seed={seed}")
+        result = session.start(scenario, overrides, runs, progress=progress)
+    best = result.best_eval or {}
+    ret, cost = best.get("return_mean", float("nan")), best.get("cost_mean", float("nan"))
+    console.print(
+        f"run {result.run_dir}: {result.global_step} steps in {result.wall_s:.0f} s, "
+        f"lambda {result.final_lambda:.3g}; best evaluation return {ret:.3f}, cost {cost:.3f}"
+    )
+    console.print(f"policy: {result.best_checkpoint or result.last_checkpoint}")
+
+
+@app.command()
+@user_errors
+def plot(
+    runs: Annotated[list[Path], typer.Argument(help="Training run directories.")],
+    out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("curves.png"),
+) -> None:
+    """Learning curves (return, cost with the limit, lambda, gamma) of training runs."""
+    from asrl_cli.evaluation.plots import plot_runs
+
+    console.print(f"wrote {plot_runs(runs, out)}")
 
 
 @app.command()

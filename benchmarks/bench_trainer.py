@@ -70,9 +70,16 @@ def make_env_factory(step_ms: float) -> Any:
 
 def bench(num_envs: int, threads: int, args: argparse.Namespace) -> dict[str, float]:
     cfg = TrainConfig(
-        total_steps=args.batch * args.updates, num_envs=num_envs,
-        steps_per_env=args.batch // num_envs, minibatches=32, epochs=10, frame_stack=5,
-        eval_episodes=0, torch_threads=threads, async_envs=args.async_envs, seed=0,
+        total_steps=args.batch * args.updates,
+        num_envs=num_envs,
+        steps_per_env=args.batch // num_envs,
+        minibatches=32,
+        epochs=10,
+        frame_stack=5,
+        eval_episodes=0,
+        torch_threads=threads,
+        async_envs=args.async_envs,
+        seed=0,
     )
     with tempfile.TemporaryDirectory() as tmp:
         result = train(make_env_factory(args.slow_env_ms), cfg, Path(tmp) / "run", progress=False)
@@ -82,8 +89,11 @@ def bench(num_envs: int, threads: int, args: argparse.Namespace) -> dict[str, fl
     update = float(np.mean([r["update_s"] for r in rows]))
     total = rollout + update
     return {
-        "sps": cfg.batch_size / total, "env_s": env, "infer_s": rollout - env,
-        "update_s": update, "total_s": total,
+        "sps": cfg.batch_size / total,
+        "env_s": env,
+        "infer_s": rollout - env,
+        "update_s": update,
+        "total_s": total,
     }
 
 
@@ -94,13 +104,19 @@ def main() -> None:
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--slow-env-ms", type=float, default=0.0, help="busy-wait per step")
-    parser.add_argument("--async", dest="async_envs", action="store_true",
-                        help="AsyncVectorEnv (one process per env)")
+    parser.add_argument(
+        "--async",
+        dest="async_envs",
+        action="store_true",
+        help="AsyncVectorEnv (one process per env)",
+    )
     args = parser.parse_args()
 
     kind = "async" if args.async_envs else "sync"
-    print(f"batch {args.batch} env steps/update, 10 epochs x 32 minibatches, frame_stack 5, "
-          f"{kind} vector env, extra env cost {args.slow_env_ms} ms/step")
+    print(
+        f"batch {args.batch} env steps/update, 10 epochs x 32 minibatches, frame_stack 5, "
+        f"{kind} vector env, extra env cost {args.slow_env_ms} ms/step"
+    )
     print(f"{'envs':>4} {'thr':>3} {'SPS':>7} {'env s':>7} {'infer s':>8} {'update s':>9}  split")
     for num_envs in args.envs:
         for threads in args.threads:
@@ -108,9 +124,11 @@ def main() -> None:
             split = "/".join(
                 f"{100 * r[k] / r['total_s']:.0f}" for k in ("env_s", "infer_s", "update_s")
             )
-            print(f"{num_envs:>4} {threads:>3} {r['sps']:>7.0f} {r['env_s']:>7.3f} "
-                  f"{r['infer_s']:>8.3f} {r['update_s']:>9.3f}  {split} % env/infer/update",
-                  flush=True)
+            print(
+                f"{num_envs:>4} {threads:>3} {r['sps']:>7.0f} {r['env_s']:>7.3f} "
+                f"{r['infer_s']:>8.3f} {r['update_s']:>9.3f}  {split} % env/infer/update",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ info handling, model heads, atomic writes."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from asrl_cli.rl import ActorCritic, FrameStack, RunningMeanStd, TrainConfig
+from asrl_cli.rl import ActorCritic, FrameStack, RewardScaler, RunningMeanStd, TrainConfig
 from asrl_cli.rl.checkpoint import atomic_torch_save, check_plain, safe_torch_load
 from asrl_cli.rl.ppo import action_heads_of, is_better_eval
 from asrl_cli.rl.vec import env_seeds, final_observations, info_values, make_vector_env
@@ -23,10 +24,17 @@ def test_config_defaults_are_the_papers_and_round_trip() -> None:
     assert (cfg.total_steps, cfg.lr, cfg.num_envs, cfg.steps_per_env) == (1_000_000, 3e-4, 4, 2048)
     assert (cfg.minibatches, cfg.epochs, cfg.gamma, cfg.gae_lambda) == (32, 10, 0.99, 0.95)
     assert (cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_ema_alpha, cfg.pid_delay) == (
-        10.0, 0.1, 0.1, 0.95, 1
+        10.0,
+        0.1,
+        0.1,
+        0.95,
+        1,
     )
     assert (cfg.cost_limit, cfg.lagrange_init, cfg.lagrange_max, cfg.frame_stack) == (
-        0.25, 1.0, 100.0, 5
+        0.25,
+        1.0,
+        100.0,
+        5,
     )
     assert cfg.actor_hidden == (64, 64) and cfg.distribution == "gaussian"
     assert cfg.rpo_alpha == 0.5 and cfg.num_updates == 123 and cfg.batch_size == 8192
@@ -109,6 +117,18 @@ def test_running_mean_std_matches_numpy_over_batches() -> None:
     np.testing.assert_array_equal(restored.mean, rms.mean)
 
 
+def test_reward_scaler_divides_by_return_std_and_round_trips() -> None:
+    scaler = RewardScaler(num_envs=2, gamma=0.9)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        out = scaler(rng.normal(0.0, 5.0, size=2), ended=rng.random(2) < 0.1)
+    assert out.shape == (2,) and 1.0 < math.sqrt(float(scaler.rms.var)) < 50.0
+    restored = RewardScaler(num_envs=2, gamma=0.9)
+    restored.load_state_dict(scaler.state_dict())
+    np.testing.assert_array_equal(restored.returns, scaler.returns)
+    assert float(restored.rms.var) == float(scaler.rms.var)
+
+
 # --- vector env infos --------------------------------------------------------------------------
 def test_cost_of_the_final_step_is_read_from_final_info() -> None:
     envs = make_vector_env([_Counter, _Counter])
@@ -133,13 +153,17 @@ def test_missing_required_info_names_the_env() -> None:
     info = {"cost": np.array([0.0, 1.0]), "_cost": np.array([True, False])}
     with pytest.raises(KeyError, match=r"env\(s\) \[1\]"):
         info_values(info, "cost", 2, required=True)
+    gamma = {"gamma": np.zeros((2, 3)), "_gamma": np.array([True, True])}
+    with pytest.raises(ValueError, match=r"per-env shape \(3,\), expected \(2,\)"):
+        info_values(gamma, "gamma", 2, shape=(2,))
 
 
 # --- model -----------------------------------------------------------------------------------
 def test_model_heads_layout_and_rpo_perturbation() -> None:
     torch.manual_seed(0)
-    model = ActorCritic(6, {"action": 2, "gamma": 3}, distribution="perturbed_gaussian",
-                        rpo_alpha=0.5)
+    model = ActorCritic(
+        6, {"action": 2, "gamma": 3}, distribution="perturbed_gaussian", rpo_alpha=0.5
+    )
     assert model.action_dim == 5
     assert model.head_slices() == {"action": slice(0, 2), "gamma": slice(2, 5)}
     assert set(model.log_stds) == {"action", "gamma"}

@@ -62,22 +62,31 @@ def test_integral_is_clamped_at_zero_and_lambda_at_zero() -> None:
 
 def test_derivative_uses_the_delayed_smoothed_cost() -> None:
     # alpha=0: the "smoothed" cost is the raw cost; only the D term is on
-    pid = PIDLagrangian(kp=0.0, ki=0.0, kd=1.0, cost_limit=0.1, lagrange_init=0.0,
-                        ema_alpha=0.0, delay=2)
+    pid = PIDLagrangian(
+        kp=0.0, ki=0.0, kd=1.0, cost_limit=0.1, lagrange_init=0.0, ema_alpha=0.0, delay=2
+    )
     assert pid.update([1.0, 0.0]) == pytest.approx(0.5)  # 0.5 - EMA_{-1}=0
     assert pid.update([1.0]) == pytest.approx(1.0)  # 1.0 - EMA_0=0
     assert pid.update([1.0]) == pytest.approx(0.5)  # 1.0 - 0.5 (delay 1 would give 0)
     assert pid.update([0.0]) == 0.0  # 0 - 1.0 < 0: only rising cost is penalised
 
-    smoothed = PIDLagrangian(kp=0.0, ki=0.0, kd=1.0, cost_limit=0.1, lagrange_init=0.0,
-                             ema_alpha=0.5, delay=1)
+    smoothed = PIDLagrangian(
+        kp=0.0, ki=0.0, kd=1.0, cost_limit=0.1, lagrange_init=0.0, ema_alpha=0.5, delay=1
+    )
     assert smoothed.update([1.0]) == pytest.approx(0.5)  # EMA 0 -> 0.5
     assert smoothed.update([1.0]) == pytest.approx(0.25)  # EMA 0.5 -> 0.75
 
 
 def test_lambda_is_clipped_at_lambda_max() -> None:
-    pid = PIDLagrangian(kp=1000.0, ki=0.1, kd=0.1, cost_limit=0.25, lagrange_init=1.0,
-                        lagrange_max=100.0, ema_alpha=0.0)
+    pid = PIDLagrangian(
+        kp=1000.0,
+        ki=0.1,
+        kd=0.1,
+        cost_limit=0.25,
+        lagrange_init=1.0,
+        lagrange_max=100.0,
+        ema_alpha=0.0,
+    )
     assert pid.update([1.0]) == 100.0
     # the unclipped value is kept in the terms for diagnosis
     assert pid.state.p_term == pytest.approx(750.0)

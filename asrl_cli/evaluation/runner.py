@@ -48,6 +48,20 @@ class BuiltinController:
         )
 
 
+class PolicyController:
+    """A trained policy (asrl_cli.rl.LoadedPolicy) as a controller; the env must carry the
+    policy's frame stack (LoadedPolicy.wrap_env)."""
+
+    def __init__(self, policy, deterministic: bool = True):
+        self.policy, self.deterministic = policy, deterministic
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.act(obs[None], deterministic=self.deterministic)[0]
+
+
 @dataclass
 class EpisodeRecord:
     episode: int

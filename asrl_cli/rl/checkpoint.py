@@ -38,6 +38,7 @@ target, so a kill at any moment leaves the previous complete file in place.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import hashlib
 import os
 import platform
@@ -56,7 +57,7 @@ RESUME_FORMAT = "asrl-resume"
 FORMAT_VERSION = 1
 
 
-class PolicyFileError(Exception):
+class PolicyFileError(ValueError):
     """A policy or resume file is missing, unreadable, unsafe, or not in the asrl format."""
 
 
@@ -140,21 +141,26 @@ def describe_space(space: gym.Space) -> dict[str, Any]:
     }
 
 
-def software_versions() -> dict[str, str]:
-    """Versions of python, torch, numpy, gymnasium and asrl (``"unknown"`` if not installed)."""
+@functools.cache
+def _versions() -> tuple[tuple[str, str], ...]:
     try:
         from importlib.metadata import version
 
         asrl_version = version("asrl")
     except Exception:  # not installed as a distribution (e.g. run from a checkout)
         asrl_version = "unknown"
-    return {
-        "python": platform.python_version(),
-        "torch": str(torch.__version__),  # a TorchVersion, which weights_only refuses
-        "numpy": str(np.__version__),
-        "gymnasium": str(gym.__version__),
-        "asrl": asrl_version,
-    }
+    return (
+        ("python", platform.python_version()),
+        ("torch", str(torch.__version__)),  # a TorchVersion, which weights_only refuses
+        ("numpy", str(np.__version__)),
+        ("gymnasium", str(gym.__version__)),
+        ("asrl", asrl_version),
+    )
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of python, torch, numpy, gymnasium and asrl (``"unknown"`` if not installed)."""
+    return dict(_versions())
 
 
 def scenario_record(text: str) -> dict[str, str]:

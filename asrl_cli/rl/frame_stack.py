@@ -25,9 +25,7 @@ class FrameStack(gym.ObservationWrapper):
     def __init__(self, env: gym.Env, k: int) -> None:
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-            raise ValueError(
-                f"FrameStack needs a flat (1-D) Box observation space, got {space}"
-            )
+            raise ValueError(f"FrameStack needs a flat (1-D) Box observation space, got {space}")
         if k < 1:
             raise ValueError(f"FrameStack k must be >= 1, got {k}")
         super().__init__(env)
@@ -48,9 +46,7 @@ class FrameStack(gym.ObservationWrapper):
         self._frames[:] = obs
         return self._stacked(), info
 
-    def step(
-        self, action: Any
-    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env and push its observation as the newest frame."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self.observation(obs), reward, terminated, truncated, info

@@ -42,7 +42,7 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
     """log N(x | mean, diag(exp(log_std))^2), summed over the last dim: (B, A) -> (B,).
 
-    Written out rather than through ``torch.distributions`` (3x faster per rollout step).
+    Written out rather than through ``torch.distributions`` (sample + log-prob: 21 vs 60 us).
     """
     z = (x - mean) * torch.exp(-log_std)
     return (-0.5 * z.pow(2) - log_std - _LOG_SQRT_2PI).sum(-1)
@@ -165,9 +165,7 @@ class ActorCritic(nn.Module):
         """(A,) concatenated per-head log-stds."""
         return torch.cat([self.log_stds[n] for n in self.heads], dim=-1)
 
-    def policy(
-        self, obs: torch.Tensor, perturb: bool = False
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def policy(self, obs: torch.Tensor, perturb: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Parameters of the diagonal Gaussian for obs (B, obs_dim): ``(mean (B, A),
         log_std (A,))``.
 

@@ -37,9 +37,10 @@ class RunningMeanStd:
         b_var = batch.var(axis=0)
         delta = b_mean - self.mean
         total = self.count + b_count
-        self.mean = self.mean + delta * (b_count / total)
         m2 = self.var * self.count + b_var * b_count + delta**2 * (self.count * b_count / total)
-        self.var = m2 / total
+        # np.asarray: with shape () numpy would hand back scalars instead of 0-d arrays
+        self.mean = np.asarray(self.mean + delta * (b_count / total), dtype=np.float64)
+        self.var = np.asarray(m2 / total, dtype=np.float64)
         self.count = total
 
     def state_dict(self) -> dict[str, Any]:
@@ -52,8 +53,8 @@ class RunningMeanStd:
 
     def load_state_dict(self, data: dict[str, Any]) -> None:
         """Restore from ``state_dict`` output."""
-        mean = torch.as_tensor(data["mean"], dtype=torch.float64).numpy().copy()
-        var = torch.as_tensor(data["var"], dtype=torch.float64).numpy().copy()
+        mean = np.array(torch.as_tensor(data["mean"], dtype=torch.float64).numpy())
+        var = np.array(torch.as_tensor(data["var"], dtype=torch.float64).numpy())
         if mean.shape != self.mean.shape or var.shape != self.var.shape:
             raise ValueError(
                 f"normaliser shape mismatch: stored {mean.shape}, expected {self.mean.shape}"

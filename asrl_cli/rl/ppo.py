@@ -73,10 +73,31 @@ EVAL_SEED_OFFSET = 10_000_000
 seeds at every evaluation, disjoint from the training seeds)."""
 
 PROGRESS_COLUMNS = (
-    "update", "steps", "wall_s", "sps", "return_mean", "cost_mean", "episode_length_mean",
-    "lambda", "gamma_mean", "gamma_std", "pid_p", "pid_i", "pid_d", "loss_pi", "loss_v",
-    "loss_vc", "entropy", "approx_kl", "clipfrac", "eval_return", "eval_cost",
-    "episodes", "rollout_s", "env_s", "update_s",
+    "update",
+    "steps",
+    "wall_s",
+    "sps",
+    "return_mean",
+    "cost_mean",
+    "episode_length_mean",
+    "lambda",
+    "gamma_mean",
+    "gamma_std",
+    "pid_p",
+    "pid_i",
+    "pid_d",
+    "loss_pi",
+    "loss_v",
+    "loss_vc",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "eval_return",
+    "eval_cost",
+    "episodes",
+    "rollout_s",
+    "env_s",
+    "update_s",
 )
 """Columns of ``progress.csv``. ``cost_mean`` / ``eval_cost`` are per-episode violation
 probabilities (fraction of episodes with any cost), the quantity the limit applies to;
@@ -117,10 +138,19 @@ class RolloutBuffer:
         t, n = num_steps, num_envs
         z = partial(torch.zeros, dtype=torch.float32)
         return cls(
-            obs=z((t, n, obs_dim)), actions=z((t, n, act_dim)), log_probs=z((t, n)),
-            rewards=z((t, n)), costs=z((t, n)), values=z((t, n)), cost_values=z((t, n)),
-            terminated=z((t, n)), truncated=z((t, n)), final_values=z((t, n)),
-            final_cost_values=z((t, n)), next_values=z((n,)), next_cost_values=z((n,)),
+            obs=z((t, n, obs_dim)),
+            actions=z((t, n, act_dim)),
+            log_probs=z((t, n)),
+            rewards=z((t, n)),
+            costs=z((t, n)),
+            values=z((t, n)),
+            cost_values=z((t, n)),
+            terminated=z((t, n)),
+            truncated=z((t, n)),
+            final_values=z((t, n)),
+            final_cost_values=z((t, n)),
+            next_values=z((n,)),
+            next_cost_values=z((n,)),
         )
 
 
@@ -288,12 +318,24 @@ def asrl_update(
 
     # --- 1. advantages and targets of both critics (T, N) ---
     adv_r, ret_r = compute_gae(
-        buf.rewards, buf.values, buf.next_values, buf.terminated, buf.truncated,
-        buf.final_values, cfg.gamma, cfg.gae_lambda,
+        buf.rewards,
+        buf.values,
+        buf.next_values,
+        buf.terminated,
+        buf.truncated,
+        buf.final_values,
+        cfg.gamma,
+        cfg.gae_lambda,
     )
     adv_c, ret_c = compute_gae(
-        buf.costs, buf.cost_values, buf.next_cost_values, buf.terminated, buf.truncated,
-        buf.final_cost_values, cfg.gamma, cfg.gae_lambda,
+        buf.costs,
+        buf.cost_values,
+        buf.next_cost_values,
+        buf.terminated,
+        buf.truncated,
+        buf.final_cost_values,
+        cfg.gamma,
+        cfg.gae_lambda,
     )
 
     # --- 2. flatten (T, N, ...) -> (B, ...) ---
@@ -340,7 +382,7 @@ def asrl_update(
 
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+            nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm, foreach=True)
             optimizer.step()
 
             with torch.no_grad():
@@ -617,7 +659,9 @@ def train(
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / "checkpoints"
     resume_path, last_path, best_path = (
-        ckpt_dir / "resume.pt", ckpt_dir / "last.pt", ckpt_dir / "best.pt"
+        ckpt_dir / "resume.pt",
+        ckpt_dir / "last.pt",
+        ckpt_dir / "best.pt",
     )
 
     # --- config and run directory ---
@@ -650,16 +694,18 @@ def train(
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
-    # --- envs, model, optimiser, normaliser, PID ---
-    eval_env = _make_stacked_env(make_env, EVAL_ENV_INDEX, cfg.frame_stack)
-    heads = action_heads_of(eval_env)
-    envs = make_vector_env(
-        [partial(_make_stacked_env, make_env, i, cfg.frame_stack) for i in range(cfg.num_envs)],
-        asynchronous=cfg.async_envs,
-    )
-    writer = None
-    display = None
+    eval_env: gym.Env | None = None
+    envs: gym.vector.VectorEnv | None = None
+    writer: Any = None
+    display: _LiveDisplay | None = None
     try:
+        # --- envs, model, optimiser, normaliser, PID ---
+        eval_env = _make_stacked_env(make_env, EVAL_ENV_INDEX, cfg.frame_stack)
+        heads = action_heads_of(eval_env)
+        envs = make_vector_env(
+            [partial(_make_stacked_env, make_env, i, cfg.frame_stack) for i in range(cfg.num_envs)],
+            asynchronous=cfg.async_envs,
+        )
         obs_space, act_space = envs.single_observation_space, envs.single_action_space
         if obs_space != eval_env.observation_space or act_space != eval_env.action_space:
             raise ValueError(
@@ -668,7 +714,7 @@ def train(
             )
         obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
         agent = ActorCritic.from_config(obs_dim, heads, cfg)
-        optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+        optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps, foreach=True)
         normalizer = ObsNormalizer(obs_dim, clip=cfg.obs_clip)
         reward_scaler = RewardScaler(cfg.num_envs, cfg.gamma) if cfg.reward_scaling else None
         pid = PIDLagrangian.from_config(cfg)
@@ -697,7 +743,11 @@ def train(
             seeds = [int(s) for s in seq.generate_state(cfg.num_envs)]
 
         collector = RolloutCollector(
-            envs, agent, normalizer, reward_scaler, agent.head_slices().get("gamma", slice(0, 0)),
+            envs,
+            agent,
+            normalizer,
+            reward_scaler,
+            agent.head_slices().get("gamma", slice(0, 0)),
             seeds,
         )
         buf = RolloutBuffer.allocate(cfg.steps_per_env, cfg.num_envs, obs_dim, act_dim)
@@ -716,10 +766,16 @@ def train(
 
         def card(eval_metrics: dict[str, float] | None, update: int) -> dict[str, Any]:
             return make_card(
-                config=cfg.to_dict(), scenario_text=scenario_text,
-                observation_space=obs_space, frame_observation_space=frame_space,
-                action_space=act_space, action_heads=heads, seed=cfg.seed, update=update,
-                steps=global_step, eval_metrics=eval_metrics,
+                config=cfg.to_dict(),
+                scenario_text=scenario_text,
+                observation_space=obs_space,
+                frame_observation_space=frame_space,
+                action_space=act_space,
+                action_heads=heads,
+                seed=cfg.seed,
+                update=update,
+                steps=global_step,
+                eval_metrics=eval_metrics,
             )
 
         history: list[dict[str, float]] = []
@@ -756,18 +812,26 @@ def train(
             wall_s = wall_offset + time.perf_counter() - session_start
             pid_state = pid.state
             row: dict[str, float] = {
-                "update": update, "steps": global_step, "wall_s": wall_s,
+                "update": update,
+                "steps": global_step,
+                "wall_s": wall_s,
                 "sps": cfg.batch_size / (time.perf_counter() - t_update),
                 "return_mean": _mean(stats.episode_returns),
                 "cost_mean": _mean([float(c > 0) for c in stats.episode_costs]),
                 "episode_length_mean": _mean(stats.episode_lengths),
-                "lambda": lam, "gamma_mean": stats.gamma_all_mean,
-                "gamma_std": stats.gamma_all_std, "pid_p": pid_state.p_term,
-                "pid_i": pid_state.i_term, "pid_d": pid_state.d_term, **losses,
+                "lambda": lam,
+                "gamma_mean": stats.gamma_all_mean,
+                "gamma_std": stats.gamma_all_std,
+                "pid_p": pid_state.p_term,
+                "pid_i": pid_state.i_term,
+                "pid_d": pid_state.d_term,
+                **losses,
                 "eval_return": eval_metrics["return_mean"] if eval_metrics else math.nan,
                 "eval_cost": eval_metrics["cost_mean"] if eval_metrics else math.nan,
-                "episodes": len(stats.episode_returns), "rollout_s": stats.rollout_s,
-                "env_s": stats.env_s, "update_s": update_s,
+                "episodes": len(stats.episode_returns),
+                "rollout_s": stats.rollout_s,
+                "env_s": stats.env_s,
+                "update_s": update_s,
             }
             progress_csv.append(row)
             history.append(row)
@@ -775,19 +839,33 @@ def train(
 
             if eval_metrics is not None and is_better_eval(eval_metrics, best_eval, cfg.cost_limit):
                 best_eval = eval_metrics
-                save_policy(best_path, agent.state_dict(), normalizer.state_dict(),
-                            card(eval_metrics, update))
-            save_policy(last_path, agent.state_dict(), normalizer.state_dict(),
-                        card(last_eval, update))
-            save_resume(resume_path, {
-                "config": cfg.to_dict(), "update": update, "global_step": global_step,
-                "wall_s": wall_s, "model": agent.state_dict(),
-                "optimizer": optimizer.state_dict(), "pid": pid.state_dict(),
-                "obs_normalizer": normalizer.state_dict(),
-                "reward_scaler": None if reward_scaler is None else reward_scaler.state_dict(),
-                "rng": capture_rng_state(), "best": best_eval, "last_eval": last_eval,
-                "scenario": scenario_record(scenario_text),
-            })
+                save_policy(
+                    best_path,
+                    agent.state_dict(),
+                    normalizer.state_dict(),
+                    card(eval_metrics, update),
+                )
+            save_policy(
+                last_path, agent.state_dict(), normalizer.state_dict(), card(last_eval, update)
+            )
+            save_resume(
+                resume_path,
+                {
+                    "config": cfg.to_dict(),
+                    "update": update,
+                    "global_step": global_step,
+                    "wall_s": wall_s,
+                    "model": agent.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "pid": pid.state_dict(),
+                    "obs_normalizer": normalizer.state_dict(),
+                    "reward_scaler": None if reward_scaler is None else reward_scaler.state_dict(),
+                    "rng": capture_rng_state(),
+                    "best": best_eval,
+                    "last_eval": last_eval,
+                    "scenario": scenario_record(scenario_text),
+                },
+            )
             if display is not None:
                 display.update(row)
         writer.flush()
@@ -796,8 +874,10 @@ def train(
             display.close()
         if writer is not None:
             writer.close()
-        envs.close()
-        eval_env.close()
+        if envs is not None:
+            envs.close()
+        if eval_env is not None:
+            eval_env.close()
         torch.set_num_threads(previous_threads)
 
     return TrainResult(

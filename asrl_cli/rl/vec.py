@@ -62,17 +62,29 @@ def info_values(
     """
     values = np.zeros((num_envs, *shape), dtype=np.float64)
     present = np.zeros(num_envs, dtype=bool)
+
+    def batch(source: dict[str, Any]) -> np.ndarray:
+        array = np.asarray(source[key])
+        if array.shape != values.shape:
+            raise ValueError(
+                f"info[{key!r}] has per-env shape {array.shape[1:]}, expected {shape} "
+                f"(e.g. one effective gamma per gamma-head output)"
+            )
+        return array
+
     ended = info.get("_final_info")
     if key in info:
         mask = np.asarray(info[f"_{key}"], dtype=bool)
         if ended is not None:
             mask = mask & ~ended  # the top-level value of an ended env is its reset info
-        values[mask] = np.asarray(info[key])[mask]
+        if mask.any():
+            values[mask] = batch(info)[mask]
         present |= mask
     final = info.get("final_info")
     if ended is not None and final is not None and key in final:
         mask = np.asarray(final[f"_{key}"], dtype=bool) & ended
-        values[mask] = np.asarray(final[key])[mask]
+        if mask.any():
+            values[mask] = batch(final)[mask]
         present |= mask
     if required and not present.all():
         missing = np.flatnonzero(~present).tolist()

@@ -11,6 +11,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from asrl_cli.scenario.training import TrainConfig
+
 Expression = Annotated[
     str | float | int,
     Field(description="A math expression (see docs/dsl.md: names, + - * / ^, functions)."),
@@ -355,3 +357,6 @@ class Scenario(Strict):
     safety: Safety
     observation: Observation = Field(default_factory=Observation)
     reward: Reward = Field(default_factory=Reward)
+    training: TrainConfig = Field(
+        default_factory=TrainConfig, description="Hyperparameters of `asrl train` (paper values)."
+    )

@@ -60,3 +60,15 @@ safety:
 
 observation: {neighbours: 6}
 reward: {kind: progress}
+
+# ASRL training (paper Table "Experiments Hyperparameters", multi-robot navigation columns;
+# every other key keeps the schema's paper defaults, see docs/dsl.md#trainconfig).
+training:
+  total_steps: 1000000
+  num_envs: 4
+  pid_kp: 10.0
+  pid_ki: 0.1
+  pid_kd: 0.1
+  cost_limit: 0.25
+  frame_stack: 5
+  distribution: gaussian
