@@ -227,7 +227,11 @@ def eval_cmd(
             env, controller, seeds, options, on_episode=lambda _: progress.advance(task)
         )
     summary = summarize(
-        records, seed=seed, scenario_sha256=compiled.loaded.sha256, controller=label
+        records,
+        seed=seed,
+        scenario_sha256=compiled.loaded.sha256,
+        controller=label,
+        domain_metrics=getattr(env.unwrapped, "summary_metrics", None),
     )
     _print_summary(summary, title=f"{compiled.name}: {label}")
     if out is not None:

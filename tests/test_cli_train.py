@@ -13,17 +13,39 @@ from asrl_cli.cli import app
 
 runner = CliRunner()
 TINY = [
-    "--set", "training.num_envs=1", "--set", "training.steps_per_env=128",
-    "--set", "training.minibatches=4", "--set", "training.epochs=2",
-    "--set", "training.eval_every_updates=1", "--set", "training.eval_episodes=2",
+    "--set",
+    "training.num_envs=1",
+    "--set",
+    "training.steps_per_env=128",
+    "--set",
+    "training.minibatches=4",
+    "--set",
+    "training.epochs=2",
+    "--set",
+    "training.eval_every_updates=1",
+    "--set",
+    "training.eval_episodes=2",
 ]
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     runs = tmp_path_factory.mktemp("runs")
-    result = runner.invoke(app, ["train", "navigation", "--steps", "256", "--seed", "3",
-                                 "--runs", str(runs), "--no-progress", *TINY])
+    result = runner.invoke(
+        app,
+        [
+            "train",
+            "navigation",
+            "--steps",
+            "256",
+            "--seed",
+            "3",
+            "--runs",
+            str(runs),
+            "--no-progress",
+            *TINY,
+        ],
+    )
     assert result.exit_code == 0, result.output
     (run,) = runs.iterdir()
     return run
@@ -31,13 +53,28 @@ def trained(tmp_path_factory):
 
 def test_train_writes_a_run_directory(trained):
     assert trained.name.startswith("navigation-") and trained.name.endswith("-s3")
-    for name in ("scenario.yaml", "config.json", "progress.csv", "checkpoints/last.pt",
-                 "checkpoints/best.pt", "checkpoints/resume.pt"):
+    for name in (
+        "scenario.yaml",
+        "config.json",
+        "progress.csv",
+        "checkpoints/last.pt",
+        "checkpoints/best.pt",
+        "checkpoints/resume.pt",
+    ):
         assert (trained / name).is_file(), name
     rows = (trained / "progress.csv").read_text().strip().splitlines()
     header = rows[0].split(",")
-    for col in ("update", "steps", "wall_s", "sps", "return_mean", "cost_mean",
-                "episode_length_mean", "lambda", "gamma_mean"):
+    for col in (
+        "update",
+        "steps",
+        "wall_s",
+        "sps",
+        "return_mean",
+        "cost_mean",
+        "episode_length_mean",
+        "lambda",
+        "gamma_mean",
+    ):
         assert col in header
     assert len(rows) == 3  # two updates of 128 steps
     config = json.loads((trained / "config.json").read_text())
@@ -46,34 +83,81 @@ def test_train_writes_a_run_directory(trained):
 
 def test_eval_policy_same_keys_as_builtin(trained, tmp_path):
     out = tmp_path / "pol"
-    result = runner.invoke(app, ["eval", "--policy", str(trained / "checkpoints/last.pt"),
-                                 "--scenario", "navigation", "--episodes", "2",
-                                 "--out", str(out)])
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            "--policy",
+            str(trained / "checkpoints/last.pt"),
+            "--scenario",
+            "navigation",
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads((out / "summary.json").read_text())
     builtin = tmp_path / "fixed"
-    runner.invoke(app, ["eval", "--scenario", "navigation", "--gamma", "0.5", "--episodes", "2",
-                        "--out", str(builtin)])
+    runner.invoke(
+        app,
+        [
+            "eval",
+            "--scenario",
+            "navigation",
+            "--gamma",
+            "0.5",
+            "--episodes",
+            "2",
+            "--out",
+            str(builtin),
+        ],
+    )
     assert set(summary) == set(json.loads((builtin / "summary.json").read_text()))
     again = tmp_path / "again"
-    runner.invoke(app, ["eval", "--policy", str(trained / "checkpoints/last.pt"),
-                        "--scenario", "navigation", "--episodes", "2", "--out", str(again)])
+    runner.invoke(
+        app,
+        [
+            "eval",
+            "--policy",
+            str(trained / "checkpoints/last.pt"),
+            "--scenario",
+            "navigation",
+            "--episodes",
+            "2",
+            "--out",
+            str(again),
+        ],
+    )
     assert (again / "episodes.csv").read_text() == (out / "episodes.csv").read_text()
 
 
 def test_eval_policy_refuses_mismatched_scenario(trained):
-    result = runner.invoke(app, ["eval", "--policy", str(trained / "checkpoints/last.pt"),
-                                 "--scenario", "navigation_e2e", "--episodes", "1"])
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            "--policy",
+            str(trained / "checkpoints/last.pt"),
+            "--scenario",
+            "navigation_e2e",
+            "--episodes",
+            "1",
+        ],
+    )
     assert result.exit_code == 2
     assert "Traceback" not in result.output and "action" in result.output
 
 
 def test_resume_continues_the_run(trained):
-    result = runner.invoke(app, ["train", "--resume", str(trained), "--steps", "384",
-                                 "--no-progress"])
+    result = runner.invoke(
+        app, ["train", "--resume", str(trained), "--steps", "384", "--no-progress"]
+    )
     assert result.exit_code == 0, result.output
-    updates = [r.split(",")[0] for r in
-               (trained / "progress.csv").read_text().strip().splitlines()[1:]]
+    updates = [
+        r.split(",")[0] for r in (trained / "progress.csv").read_text().strip().splitlines()[1:]
+    ]
     assert updates == ["1", "2", "3"]
 
 
@@ -97,8 +181,9 @@ def test_malicious_policy_file_is_refused(tmp_path):
     payload.marker = marker
     bad = tmp_path / "evil.pt"
     bad.write_bytes(pickle.dumps(payload))
-    result = runner.invoke(app, ["eval", "--policy", str(bad), "--scenario", "navigation",
-                                 "--episodes", "1"])
+    result = runner.invoke(
+        app, ["eval", "--policy", str(bad), "--scenario", "navigation", "--episodes", "1"]
+    )
     assert result.exit_code == 2
     assert not marker.exists()
     assert "Traceback" not in result.output

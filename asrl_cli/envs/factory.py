@@ -21,6 +21,10 @@ def env_from_compiled(compiled: CompiledScenario, render_mode: str | None = None
         from asrl_cli.envs.navigation import NavigationEnv
 
         env = NavigationEnv(compiled, render_mode=render_mode)
+    elif kind == "racing":
+        from asrl_cli.envs.racing import RacingEnv
+
+        env = RacingEnv(compiled, render_mode=render_mode)
     else:  # the schema admits only known kinds; this guards new ones added there first
         raise ValueError(f"no environment for world kind '{kind}'")
     return env

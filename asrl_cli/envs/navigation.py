@@ -286,6 +286,14 @@ class NavigationEnv(gym.Env):
         info = stats.info(self.ep, collided, reached and not collided, cost, gamma)
         return self._observe(), float(reward), terminated, truncated, info
 
+    @property
+    def n_agents(self) -> int:
+        return self.ep.n
+
+    @property
+    def elapsed_s(self) -> float:
+        return self.ep.steps * self.world.dt_s
+
     def _gamma(self, head: np.ndarray) -> np.ndarray:
         ck = self.class_k
         if ck.gamma == "adaptive":
@@ -377,18 +385,15 @@ class NavigationEnv(gym.Env):
         fallback = None
         if self.compiled.fallback_fn is not None:
             fallback = lambda: self.compiled.fallback_fn(ep.x[0], ep.theta[0]).full().ravel()  # noqa: E731
-        self._ego_rows(w.u_nom0)
-        res = self.filter.solve(w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma, fallback=fallback)
-        # SQP refinement: rows of barriers that are not affine in u are re-linearised at the
-        # last solution (exact rows need none, so this is skipped for them).
-        for _ in range(self._sqp_iterations):
-            if res.fallback:
-                break
-            u_lin = res.u_qp.copy()
+
+        def rows_at(u_lin: np.ndarray):
             self._ego_rows(u_lin)
-            res = self.filter.solve(
-                w.u_nom0, w.h, w.h_next, w.grad, w.active, gamma, fallback=fallback, u_lin=u_lin
-            )
+            return w.h, w.h_next, w.grad, w.active
+
+        # SQP refinement only for barriers that are not affine in u (exact rows need none).
+        res = self.filter.solve_sqp(
+            w.u_nom0, rows_at, gamma, self._sqp_iterations, fallback=fallback
+        )
         self.qp_solve_us.append(res.solve_us)
         self.last_filter = res
         return res

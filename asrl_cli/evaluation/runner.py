@@ -11,7 +11,7 @@ import csv
 import json
 import os
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Protocol
 
@@ -82,6 +82,7 @@ class EpisodeRecord:
     mean_intervention: float
     mean_gamma: float
     min_h: float
+    extras: dict = field(default_factory=dict)  # domain metrics (info["episode_metrics"])
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -110,17 +111,17 @@ def run_episode(
         interventions.append(info["intervention"])
         gammas.append(float(np.mean(info["gamma"])))
         min_h = min(min_h, info["h_min"])
-    dt = env.unwrapped.world.dt_s
+    inner = env.unwrapped
     return EpisodeRecord(
         episode=index,
         seed=seed,
-        n_agents=env.unwrapped.ep.n,
+        n_agents=inner.n_agents,
         success=bool(info["success"]),
         collision=bool(info["collision"]),
         timeout=bool(truncated),
         length_steps=length,
         sim_steps=info["steps"],
-        time_to_arrival_s=info["steps"] * dt if info["success"] else float("nan"),
+        time_to_arrival_s=inner.elapsed_s if info["success"] else float("nan"),
         min_distance_m=float(info["min_distance"]),
         episode_return=total_r,
         episode_cost=total_c,
@@ -130,6 +131,7 @@ def run_episode(
         mean_intervention=float(np.mean(interventions)),
         mean_gamma=float(np.mean(gammas)),
         min_h=float(min_h),
+        extras=dict(info.get("episode_metrics", {})),
     )
 
 
@@ -172,13 +174,23 @@ def mean_ci(values: np.ndarray, z: float = 1.96) -> tuple[float, float]:
 
 
 def summarize(
-    records: list[EpisodeRecord], *, seed: int, scenario_sha256: str, controller: str
+    records: list[EpisodeRecord],
+    *,
+    seed: int,
+    scenario_sha256: str,
+    controller: str,
+    domain_metrics: dict[str, str] | None = None,
 ) -> dict:
-    """The summary.json figures, each rate and mean with its 95 % interval."""
+    """The summary.json figures, each rate and mean with its 95 % interval.
+
+    :param domain_metrics: per-episode metric -> summary key (an env's `summary_metrics`,
+        e.g. racing's rank -> mean_rank).
+    """
     n = len(records)
     col = {
         f.name: np.array([getattr(r, f.name) for r in records], dtype=float)
         for f in fields(EpisodeRecord)
+        if f.name != "extras"
     }
     out: dict = {"episodes": n, "controller": controller}
     for key, name in (
@@ -206,6 +218,12 @@ def summarize(
     out["mean_intervention_norm"] = (
         float((col["mean_intervention"] * weights).sum() / weights.sum()) if n else float("nan")
     )
+    for key, name in (domain_metrics or {}).items():
+        values = np.array([r.extras.get(key, np.nan) for r in records], dtype=float)
+        finite = values[np.isfinite(values)]
+        out[name] = float(finite.mean()) if finite.size else float("nan")
+        rate = name.endswith("_rate")
+        out[f"{name}_ci95"] = wilson_ci(int(finite.sum()), finite.size) if rate else mean_ci(values)
     out["seed"] = seed
     out["scenario_sha256"] = scenario_sha256
     return out
@@ -223,11 +241,15 @@ def _atomic_write(path: Path, text: str) -> None:
 def write_results(out: Path, records: list[EpisodeRecord], summary: dict) -> None:
     """OUT/episodes.csv (one row per episode) and OUT/summary.json, each written atomically."""
     out.mkdir(parents=True, exist_ok=True)
-    names = [f.name for f in fields(EpisodeRecord)]
-    lines = [",".join(names)]
+    names = [f.name for f in fields(EpisodeRecord) if f.name != "extras"]
+    extra = sorted({k for r in records for k in r.extras})
+    lines = [",".join(names + extra)]
     for r in records:
         row = asdict(r)
-        lines.append(",".join(_fmt(row[k]) for k in names))
+        cells = [_fmt(row[k]) for k in names] + [
+            _fmt(float(r.extras.get(k, np.nan))) for k in extra
+        ]
+        lines.append(",".join(cells))
     _atomic_write(out / "episodes.csv", "\n".join(lines) + "\n")
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
 

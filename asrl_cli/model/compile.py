@@ -80,18 +80,13 @@ class CompiledScenario:
         return self.loaded.spec.name
 
 
-def compile_scenario(loaded: LoadedScenario) -> CompiledScenario:
-    """Build models, barriers and checks; all problems are raised together as ScenarioError."""
-    spec = loaded.spec
-    ctx = CompileContext(loaded.doc.marks)
-    base_dir = loaded.path.parent
-    world = spec.world
-    models: dict[str, CompiledModel] = {}
+def model_resolver(spec, ctx: CompileContext, base_dir, dt_s: float):
+    """model_for(dynamics key, role) -> CompiledModel at step dt_s, compiled once per key."""
+    models: dict[str, CompiledModel | None] = {}
 
-    def model_for(agent: Agent, role: str) -> CompiledModel | None:
-        key = agent.dynamics
-        if key in models:
-            return models[key]
+    def model_for(key: str, role: str, dt: float = dt_s) -> CompiledModel | None:
+        if (key, dt) in models:
+            return models[(key, dt)]
         if key in spec.dynamics:
             ref, path = spec.dynamics[key], ("dynamics", key)
         else:
@@ -99,16 +94,36 @@ def compile_scenario(loaded: LoadedScenario) -> CompiledScenario:
 
             ref, path = DynamicsRef(model=key), ("agents", role, "dynamics")
         resolved = resolve_dynamics(ref, ctx, path, base_dir)
-        if resolved is None:
-            return None
-        model_spec, overrides = resolved
-        compiled = compile_model(model_spec, world.dt_s, ctx, path)
-        if compiled is not None and overrides:
-            ok = ctx.guard((*path, "params"), lambda: compiled.params(overrides))
-            if ok is not None:
-                compiled.param_defaults = ok
-        models[key] = compiled
+        compiled = None
+        if resolved is not None:
+            model_spec, overrides = resolved
+            compiled = compile_model(model_spec, dt, ctx, path)
+            if compiled is not None and overrides:
+                ok = ctx.guard((*path, "params"), lambda: compiled.params(overrides))
+                if ok is not None:
+                    compiled.param_defaults = ok
+        models[(key, dt)] = compiled
         return compiled
+
+    return model_for
+
+
+def compile_scenario(loaded: LoadedScenario):
+    """Build models, barriers and checks; all problems are raised together as ScenarioError.
+
+    Returns a CompiledScenario (navigation) or a CompiledRacing (racing)."""
+    spec = loaded.spec
+    ctx = CompileContext(loaded.doc.marks)
+    base_dir = loaded.path.parent
+    world = spec.world
+    if world.kind == "racing":
+        from asrl_cli.model.compile_racing import compile_racing
+
+        return compile_racing(loaded, ctx, model_resolver(spec, ctx, base_dir, world.dt_s))
+    resolve = model_resolver(spec, ctx, base_dir, world.dt_s)
+
+    def model_for(agent: Agent, role: str) -> CompiledModel | None:
+        return resolve(agent.dynamics, role)
 
     ego_model = model_for(spec.agents.ego, "ego")
     other_model = model_for(spec.agents.others, "others")

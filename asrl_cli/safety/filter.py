@@ -218,6 +218,34 @@ class SafetyFilter:
             active=active,
         )
 
+    def solve_sqp(
+        self,
+        u_nom: np.ndarray,
+        rows_at: Callable[[np.ndarray], tuple],
+        gamma: np.ndarray,
+        iterations: int,
+        fallback: Callable[[], np.ndarray] | None = None,
+        tol: float = 1e-6,
+    ) -> FilterResult:
+        """solve() with SQP refinement for barriers that are not affine in u.
+
+        `rows_at(u)` gives (h, h_next, grad, active) linearised at u. After each solve the rows
+        are evaluated at the solution; where the exact h_next already meets the CBF condition
+        (within tol) the loop stops, else it re-linearises there, up to `iterations` times. So
+        the extra cost is one row evaluation per step away from the constraints."""
+        rows = rows_at(np.minimum(np.maximum(u_nom, self._u_lo), self._u_hi))
+        res = self.solve(u_nom, *rows, gamma, fallback=fallback)
+        for _ in range(iterations):
+            if res.fallback or res.infeasible:
+                break
+            u_lin = res.u_qp.copy()
+            h, h_next, grad, active = rows_at(u_lin)
+            g_row = res.gamma[self.row_group]
+            if np.all(h_next[active] >= (1.0 - g_row[active]) * h[active] - tol):
+                break
+            res = self.solve(u_nom, h, h_next, grad, active, gamma, fallback=fallback, u_lin=u_lin)
+        return res
+
     def _solve(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         """Update and solve. osqp's compiled solver object is called directly when present:
         the Python wrapper's per-call bookkeeping (derivative caches, an info namespace) costs

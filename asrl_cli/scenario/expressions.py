@@ -152,6 +152,13 @@ def _elementwise(name: str, fn: Callable[..., ca.SX]) -> Callable[[list[ca.SX]],
     return lambda args: fn(*_broadcast(args, f"{name}()"))
 
 
+def _sqrt(args: list[ca.SX]) -> ca.SX:
+    (x,) = args
+    # The derivative of sqrt at 0 is infinite; times a zero inner derivative (a barrier like
+    # sqrt(a * max(d - D_s, 0)) at d <= D_s) casadi makes it NaN. 0 keeps jacobians finite.
+    return ca.if_else(x > 0, ca.sqrt(ca.fmax(x, 0)), 0)
+
+
 def _norm(args: list[ca.SX]) -> ca.SX:
     (v,) = args
     if _is_scalar(v):
@@ -183,7 +190,9 @@ def _if_else(args: list[ca.SX]) -> ca.SX:
 FUNCTIONS: dict[str, FunctionSpec] = {
     spec.name: spec
     for spec in (
-        _function("sqrt(x)", "Square root, elementwise.", _unary(ca.sqrt)),
+        _function(
+            "sqrt(x)", "Square root, elementwise; 0 for x <= 0, with derivative 0 there.", _sqrt
+        ),
         _function("abs(x)", "Absolute value, elementwise.", _unary(ca.fabs)),
         _function("min(a, b)", "Smaller of a and b, elementwise.", _elementwise("min", ca.fmin)),
         _function("max(a, b)", "Larger of a and b, elementwise.", _elementwise("max", ca.fmax)),
@@ -193,13 +202,15 @@ FUNCTIONS: dict[str, FunctionSpec] = {
         _function("cos(x)", "Cosine of an angle in radians, elementwise.", _unary(ca.cos)),
         _function("tan(x)", "Tangent of an angle in radians, elementwise.", _unary(ca.tan)),
         _function(
-            "atan2(y, x)", "Angle of the point (x, y) in (-pi, pi], elementwise.",
+            "atan2(y, x)",
+            "Angle of the point (x, y) in (-pi, pi], elementwise.",
             _elementwise("atan2", ca.atan2),
         ),
         _function("tanh(x)", "Hyperbolic tangent, elementwise.", _unary(ca.tanh)),
         _function("sign(x)", "-1, 0 or 1 by the sign of x, elementwise.", _unary(ca.sign)),
         _function(
-            "norm(v)", "Euclidean length of a vector (abs(x) for a scalar); its derivative at 0 is 0.",
+            "norm(v)",
+            "Euclidean length of a vector (abs(x) for a scalar); its derivative at 0 is 0.",
             _norm,
         ),
         _function("dot(a, b)", "Inner product of two vectors of equal length.", _dot),

@@ -156,7 +156,69 @@ class NavigationWorld(Strict):
     sample_tries: int = Field(100, ge=1, description="Rejection-sampling tries per start/goal.")
 
 
-World = Annotated[NavigationWorld, Field(discriminator="kind")]
+class RacingStart(Strict):
+    """Where cars start (paper appendix; authors' reset 'section0.0-0.4_back')."""
+
+    section: tuple[float, float] = Field(
+        (0.0, 0.4), description="Lap fraction range of the front car's start (paper: first 40 %)."
+    )
+    gap_m: tuple[float, float] = Field((3.0, 4.0), description="Gap between consecutive cars.")
+    lateral_m: float = Field(
+        0.33, ge=0, description="Cars alternate +-this lateral offset (authors: 1/3 m)."
+    )
+    ego: Literal["back", "front", "random"] = Field(
+        "back", description="Ego's place in the queue (paper: behind the opponents)."
+    )
+
+
+class RacingWorld(Strict):
+    """Multi-agent racing on a track (paper appendix; reference notes section 3).
+
+    Each control step the world writes the track context of every car into any model or
+    barrier parameter with these names: `track_heading` and `track_curvature` (of the
+    centerline at the car's s), `width_left` and `width_right` (distance of the boundaries)."""
+
+    kind: Literal["racing"]
+    track: str = Field(description="Track file (relative to the scenario) or shipped name.")
+    dt_s: float = Field(0.01, gt=0, description="Simulation step (paper: 100 Hz, RK4).")
+    control_period_s: float = Field(
+        0.02, gt=0, description="Planners and the safety filter act at this period (paper)."
+    )
+    rl_step_s: float = Field(0.1, gt=0, description="Ego decision period (paper: 0.1 s).")
+    timeout_s: float = Field(15.0, gt=0, description="Episode length (paper: 15 s).")
+    start: RacingStart = Field(default_factory=RacingStart)
+    raceline_margin_m: float = Field(
+        0.35,
+        ge=0,
+        description="Boundary clearance of the computed raceline (if the track file has none).",
+    )
+    raceline_v_max_mps: float = Field(
+        8.0, gt=0, description="Top speed of the raceline profile (authors' raceline: 8 m/s)."
+    )
+    raceline_a_lat_mps2: float = Field(
+        5.0, gt=0, description="Lateral acceleration limit of the raceline velocity profile."
+    )
+    car_length_m: float = Field(0.58, gt=0, description="Footprint length (F1TENTH).")
+    car_width_m: float = Field(0.31, gt=0, description="Footprint width (F1TENTH).")
+    lidar_beams: int = Field(1080, ge=3, description="LiDAR beams, for planners that use it.")
+    lidar_fov_rad: float = Field(4.7, gt=0, description="LiDAR field of view (F1TENTH).")
+
+    @model_validator(mode="after")
+    def _periods(self) -> RacingWorld:
+        for name, period in (
+            ("control_period_s", self.control_period_s),
+            ("rl_step_s", self.rl_step_s),
+        ):
+            k = round(period / self.dt_s)
+            if k < 1 or abs(k * self.dt_s - period) > 1e-9:
+                raise ValueError(f"{name} must be a multiple of dt_s = {self.dt_s}")
+        k = round(self.rl_step_s / self.control_period_s)
+        if abs(k * self.control_period_s - self.rl_step_s) > 1e-9:
+            raise ValueError("rl_step_s must be a multiple of control_period_s")
+        return self
+
+
+World = Annotated[NavigationWorld | RacingWorld, Field(discriminator="kind")]
 
 
 # ----------------------------------------------------------------------------- agents
@@ -215,8 +277,68 @@ class Agent(Strict):
 
 
 class Agents(Strict):
+    """Navigation: the ego and the other robots."""
+
     ego: Agent = Field(description="The agent driven by the policy.")
     others: Agent = Field(description="The other robots (count from world.n_agents - 1).")
+
+
+class RacingNominal(Strict):
+    """The ego's built-in low level in racing."""
+
+    kind: Literal["local_plan", "lattice"] = Field(
+        "local_plan",
+        description="local_plan: the policy's action is a Frenet local plan (lateral offset, "
+        "target speed; end-to-end mode). lattice: the lattice planner drives and the policy "
+        "chooses only gamma (ablation mode).",
+    )
+    lookahead_min_m: float = Field(0.5, gt=0, description="l_min of l(v) (paper appendix).")
+    lookahead_max_m: float = Field(1.5, gt=0, description="l_max of l(v) (paper appendix).")
+    lookahead_scale_mps: float = Field(8.0, gt=0, description="l_scale of l(v) (paper).")
+    v_max_mps: float = Field(8.0, gt=0, description="Target speed at action +1 (authors: 8).")
+    replan_every_steps: int = Field(5, ge=1, description="Lattice replanning, in control steps.")
+
+
+class RacingEgo(Strict):
+    dynamics: str = Field(description="A key of `dynamics:` or a built-in model name.")
+    params: dict[str, Sampled] = Field(default_factory=dict, description="Dynamics overrides.")
+    nominal: RacingNominal = Field(default_factory=RacingNominal)
+    safety: AgentSafety = Field(default_factory=AgentSafety)
+
+
+class OpponentBehaviour(Strict):
+    """An opponent planner (they ignore the ego, as the authors' opponents do)."""
+
+    planner: Literal["pure_pursuit", "follow_the_gap", "lattice"] = Field(
+        "pure_pursuit",
+        description="pure_pursuit of the raceline, follow_the_gap on a LiDAR "
+        "scan, or the lattice planner.",
+    )
+    speed_scale: Sampled = Field(
+        Normal(normal=NormalSpec(mean=0.6, std=0.05), clip=(0.0, 1.0)),
+        description="Factor on the raceline speed, drawn per opponent per episode (paper: "
+        "N(0.6, 0.05)).",
+    )
+
+
+class Opponents(Strict):
+    count: int = Field(2, ge=0, le=16, description="Number of opponents (paper training: 2).")
+    max_count: int | None = Field(
+        None,
+        ge=0,
+        description="Sizes observations and QP rows (default: count); "
+        "reset(options={'n_opponents': n}) may go up to it.",
+    )
+    dynamics: str = Field(description="A key of `dynamics:` or a built-in model name.")
+    params: dict[str, Sampled] = Field(default_factory=dict, description="Dynamics overrides.")
+    behaviour: OpponentBehaviour = Field(default_factory=OpponentBehaviour)
+
+
+class RacingAgents(Strict):
+    """Racing: the ego and its opponents."""
+
+    ego: RacingEgo
+    opponents: Opponents
 
 
 # ----------------------------------------------------------------------------- safety
@@ -337,8 +459,12 @@ class Observation(Strict):
 
 
 class Reward(Strict):
-    kind: Literal["progress"] = Field(
-        "progress", description="Distance to goal gained per step / initial distance (paper)."
+    kind: Literal["progress", "relative_progress", "dense_progress", "win_lose"] = Field(
+        "progress",
+        description="Navigation: progress = distance to goal gained / initial distance (paper). "
+        "Racing: relative_progress = sum over opponents of tanh(ds / 5) at the episode's end "
+        "(paper); dense_progress = own progress per step / lap length; win_lose = +1 for "
+        "finishing first, -1 otherwise, at the end.",
     )
 
 
@@ -353,10 +479,21 @@ class Scenario(Strict):
         default_factory=dict,
         description="Named dynamics: a built-in with overrides, or a model written inline.",
     )
-    agents: Agents
+    agents: Agents | RacingAgents
     safety: Safety
     observation: Observation = Field(default_factory=Observation)
     reward: Reward = Field(default_factory=Reward)
     training: TrainConfig = Field(
         default_factory=TrainConfig, description="Hyperparameters of `asrl train` (paper values)."
     )
+
+    @model_validator(mode="after")
+    def _agents_fit_world(self) -> Scenario:
+        racing = self.world.kind == "racing"
+        if racing != isinstance(self.agents, RacingAgents):
+            want = "ego and opponents" if racing else "ego and others"
+            raise ValueError(f"a {self.world.kind} world has agents: {want}")
+        if racing == (self.reward.kind == "progress"):
+            allowed = "relative_progress, dense_progress or win_lose" if racing else "progress"
+            raise ValueError(f"reward.kind for a {self.world.kind} world: {allowed}")
+        return self

@@ -1,0 +1,588 @@
+"""The multi-agent racing env assembled from a compiled racing scenario.
+
+Timing (paper): the simulation steps every car at dt_s (100 Hz, RK4 of the scenario's car
+model); planners and the ego's safety filter act every control_period_s (0.02 s); the policy
+decides every rl_step_s (0.1 s). All cars are stepped together through the compiled model.
+
+The car state carries the Frenet coordinates s (unwrapped: laps add the track length, so
+progress and ranks are lap-aware) and ey, integrated by the model from the track context that
+the world writes every control step, and re-projected on the track every decision to remove
+the drift. Collisions are checked every control step: car-car by the separating-axis test of
+the footprints, car-wall by the exact distance of the footprint to the boundaries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from asrl_cli.behaviours.follow_the_gap import FollowTheGap
+from asrl_cli.behaviours.lattice import LatticePlanner
+from asrl_cli.behaviours.local_plan import FrenetLocalPlanner
+from asrl_cli.behaviours.pure_pursuit import PurePursuit
+from asrl_cli.behaviours.vehicle_control import to_model_input
+from asrl_cli.model.compile import sample
+from asrl_cli.model.compile_racing import TRACK_CONTEXT, CompiledRacing
+from asrl_cli.safety.classk import gamma_from_action
+from asrl_cli.safety.filter import FilterResult, SafetyFilter
+from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, rectangles_overlap
+from asrl_cli.worlds.lidar import Lidar
+
+PREVIEW_M = np.arange(1.0, 11.0)  # track preview points ahead of the ego, m (paper: 10 over 10 m)
+OPP_FEATURES = 6  # present, ds, dey, dv, sin dpsi, cos dpsi
+EGO_FEATURES = 6 + 2 * PREVIEW_M.size  # v, ey, sin/cos epsi, widths; curvature and raceline ahead
+
+
+@dataclass
+class RaceState:
+    n: int  # cars, the ego first
+    x: np.ndarray  # (n, nx) model states, s unwrapped
+    theta: np.ndarray  # (n, np) model params (track context columns rewritten each step)
+    theta_filter: np.ndarray
+    u_lo: np.ndarray
+    u_hi: np.ndarray
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+    speed_scale: np.ndarray  # (n - 1,) opponents
+    barrier_params: dict[str, np.ndarray]  # ego's, per barrier
+    crashed: np.ndarray  # (n,) cars that hit a wall (stopped)
+    steps: int = 0  # control steps
+    rank_history: list | None = None
+    finish_time_s: float = float("nan")
+    wall_collision: bool = False
+    opponent_collision: bool = False
+    min_distance: float = np.inf
+
+
+class RacingEnv(gym.Env):
+    """Ego car among opponents on a track; action = [local plan (e2e)] + [gamma per group]."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    summary_metrics = {  # info["episode_metrics"] key -> summary.json key
+        "rank": "mean_rank",
+        "win": "win_rate",
+        "wall_collision": "wall_collision_rate",
+        "opponent_collision": "opponent_collision_rate",
+        "lap_completed": "lap_completion_rate",
+        "lap_time_s": "mean_lap_time_s",
+        "overtakes": "overtakes_per_episode",
+    }
+
+    def __init__(self, compiled: CompiledRacing, render_mode: str | None = None):
+        self.compiled = compiled
+        spec = compiled.spec
+        self.world = world = spec.world
+        self.render_mode = render_mode
+        self.model, self.opp_model = compiled.model, compiled.opponent_model
+        self.class_k = spec.safety.class_k
+        self.track, self.raceline = compiled.track_and_raceline()
+        ego = spec.agents.ego
+        self.e2e = ego.nominal.kind == "local_plan"
+        n_gamma = len(compiled.gamma_groups) if self.class_k.gamma == "adaptive" else 0
+        self.action_heads = {"action": 2 if self.e2e else 0, "gamma": n_gamma}
+        self.action_space = gym.spaces.Box(
+            -1.0, 1.0, shape=(sum(self.action_heads.values()),), dtype=np.float32
+        )
+        self.max_opp = compiled.max_opponents
+        obs_dim = EGO_FEATURES + OPP_FEATURES * self.max_opp
+        self.observation_space = gym.spaces.Box(-1e4, 1e4, shape=(obs_dim,), dtype=np.float32)
+        self.sim_per_control = round(world.control_period_s / world.dt_s)
+        self.control_per_rl = round(world.rl_step_s / world.control_period_s)
+        self.max_steps = round(world.timeout_s / world.control_period_s)
+        sl = self.model.state.slices()
+        self._p, self._psi, self._v = sl["p"], sl["psi"].start, sl["v"].start
+        self._s = sl["s"].start if "s" in sl else None
+        self._ey = sl["ey"].start if "ey" in sl else None
+        self._ctx_model = {
+            k: self.model.param_names.index(k) for k in TRACK_CONTEXT if k in self.model.param_names
+        }
+        self._tables()
+        self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
+        row_group = np.concatenate(
+            [
+                np.full(r, compiled.gamma_groups.index(b.group))
+                for r, b in zip(self._rows, compiled.ego_plan.barriers, strict=True)
+            ]
+        )
+        inf = spec.safety.infeasible
+        self.filter = SafetyFilter(
+            self.model.nu,
+            row_group,
+            len(compiled.gamma_groups),
+            mode=self.class_k.gamma,
+            gamma_range=tuple(self.class_k.range),
+            decay_penalty=self.class_k.decay_penalty,
+            slack_penalty=inf.slack_penalty,
+            policy=inf.policy,
+            input_weights=None
+            if spec.safety.input_weights is None
+            else np.array(spec.safety.input_weights),
+            eps_abs=spec.safety.solver.eps_abs,
+            eps_rel=spec.safety.solver.eps_rel,
+            max_iter=spec.safety.solver.max_iter,
+            rho=spec.safety.solver.rho,
+            polish=spec.safety.solver.polish,
+        )
+        self.segments = TrackSegments(self.track)
+        self.pursuit = PurePursuit(self.raceline)
+        behaviour = spec.agents.opponents.behaviour
+        self.lidar = (
+            Lidar(self.track, n_beams=world.lidar_beams, fov_rad=world.lidar_fov_rad)
+            if behaviour.planner == "follow_the_gap"
+            else None
+        )
+        self.gap = FollowTheGap(world.lidar_beams, world.lidar_fov_rad) if self.lidar else None
+        self.local_planner = FrenetLocalPlanner(
+            self.track,
+            l_min_m=ego.nominal.lookahead_min_m,
+            l_max_m=ego.nominal.lookahead_max_m,
+            l_scale_mps=ego.nominal.lookahead_scale_mps,
+            v_max_mps=ego.nominal.v_max_mps,
+        )
+        exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
+        self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
+        self.race: RaceState | None = None
+        self.last_filter: FilterResult | None = None
+        self.qp_solve_us: list[float] = []
+
+    # ------------------------------------------------------------------ track tables
+
+    def _tables(self, ds: float = 0.05) -> None:
+        """Track context on a fine uniform grid: index lookups instead of spline calls in the
+        hot path (widths, heading, curvature, raceline offset)."""
+        track = self.track
+        n = int(np.ceil(track.length / ds))
+        self._ds = track.length / n
+        grid = np.arange(n) * self._ds
+        self._t_heading = track.heading(grid)
+        self._t_curv = track.curvature(grid)
+        self._t_wl, self._t_wr = track.widths(grid)
+        s_rl, e_rl = track.to_frenet(self.raceline.xy)
+        order = np.argsort(s_rl)
+        self._t_rl = np.interp(grid, s_rl[order], e_rl[order], period=track.length)
+        self._n_table = n
+
+    def _idx(self, s: np.ndarray) -> np.ndarray:
+        return (np.floor(np.asarray(s) / self._ds).astype(int)) % self._n_table
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng, spec, world = self.np_random, self.compiled.spec, self.world
+        options = options or {}
+        n_opp = int(options.get("n_opponents", spec.agents.opponents.count))
+        if not 0 <= n_opp <= self.max_opp:
+            raise ValueError(f"n_opponents must be in [0, {self.max_opp}], got {n_opp}")
+        n = n_opp + 1
+        length = self.track.length
+        front = rng.uniform(*world.start.section) * length
+        gaps = rng.uniform(*world.start.gap_m, size=n - 1)
+        queue = front - np.concatenate([[0.0], np.cumsum(gaps)])  # front to back
+        place = {"back": n - 1, "front": 0, "random": int(rng.integers(n))}[world.start.ego]
+        order = [place] + [i for i in range(n) if i != place]
+        s0 = queue[order]
+        sign = rng.choice([-1.0, 1.0])
+        ey0 = sign * world.start.lateral_m * (-1.0) ** np.arange(n)[order]
+        x = np.zeros((n, self.model.nx))
+        x[:, self._p] = self.track.to_cartesian(np.mod(s0, length), ey0)
+        x[:, self._psi] = self.track.heading(np.mod(s0, length))
+        if self._s is not None:
+            x[:, self._s], x[:, self._ey] = s0, ey0
+        theta = np.empty((n, len(self.model.param_names)))
+        theta[0] = self.model.params({k: sample(v, rng) for k, v in spec.agents.ego.params.items()})
+        opp = spec.agents.opponents
+        for i in range(1, n):
+            theta[i] = self.opp_model.params({k: sample(v, rng) for k, v in opp.params.items()})
+        theta_filter = theta[0].copy()
+        for k, v in self.compiled.ego_plan.filter_params.items():
+            theta_filter[self.model.param_names.index(k)] = v
+        bounds = [self.model.bounds(t) for t in theta]
+        x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
+        scale = np.array([sample(opp.behaviour.speed_scale, rng) for _ in range(n - 1)])
+        if "speed_scale" in options:
+            scale = np.full(n - 1, float(options["speed_scale"]))
+        params = {
+            b.name: self.compiled.ego_plan.draw(b, rng) for b in self.compiled.ego_plan.barriers
+        }
+        self.filter.set_input_bounds(u_lo[0], u_hi[0])
+        self.filter.reset()
+        self.race = RaceState(
+            n=n,
+            x=x,
+            theta=theta,
+            theta_filter=theta_filter,
+            u_lo=u_lo,
+            u_hi=u_hi,
+            x_lo=x_lo,
+            x_hi=x_hi,
+            speed_scale=scale,
+            barrier_params=params,
+            crashed=np.zeros(n, bool),
+            rank_history=[],
+        )
+        self._s_hint = np.mod(s0, length)
+        self._lattices = self._make_lattices(n)
+        self._plan = None
+        self.last_filter = None
+        self.race.rank_history.append(self._rank())
+        return self._observe(), {"n_opponents": n_opp, "speed_scale": scale.tolist()}
+
+    def _make_lattices(self, n: int) -> list[LatticePlanner]:
+        """Lattice planners: the ego's (ablation) and the opponents' (if they use it)."""
+        spec = self.compiled.spec
+        lattices: list[LatticePlanner | None] = [None] * n
+        if not self.e2e:
+            lattices[0] = LatticePlanner(self.track, self.raceline)
+        if spec.agents.opponents.behaviour.planner == "lattice":
+            for i in range(1, n):
+                lattices[i] = LatticePlanner(self.track, self.raceline)
+        return lattices
+
+    # ------------------------------------------------------------------ step
+
+    def step(self, action):
+        race = self.race
+        if race is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, dtype=float).reshape(-1)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {action.shape}, expected {self.action_space.shape}")
+        n_act = self.action_heads["action"]
+        gamma = self._gamma(action[n_act:])
+        if self.e2e:
+            x0 = race.x[:1]
+            self._plan = self.local_planner.plan(
+                x0[:, [self._p.start, self._p.start + 1, self._psi]],
+                x0[:, self._v],
+                action[None, :2],
+                s=np.mod(self._s_hint[:1], self.track.length),
+            )
+        s_before = self._progress().copy()
+        results: list[FilterResult] = []
+        self._interventions: list[float] = []
+        collided = finished = False
+        for _ in range(self.control_per_rl):
+            res, collided = self._control_step(gamma)
+            results.append(res)
+            race.rank_history.append(self._rank())
+            finished = bool(np.any(self._progress() >= self.track.length))
+            if (
+                finished
+                and np.isnan(race.finish_time_s)
+                and self._progress()[0] >= self.track.length
+            ):
+                race.finish_time_s = race.steps * self.world.control_period_s
+            if collided or finished:
+                break
+        self._reproject()
+        terminated = collided or finished
+        truncated = (not terminated) and race.steps >= self.max_steps
+        reward = self._reward(s_before, terminated or truncated)
+        info = self._info(results, gamma, collided, terminated or truncated)
+        return self._observe(), float(reward), terminated, truncated, info
+
+    @property
+    def n_agents(self) -> int:
+        return self.race.n
+
+    @property
+    def elapsed_s(self) -> float:
+        return self.race.steps * self.world.control_period_s
+
+    def _gamma(self, head: np.ndarray) -> np.ndarray:
+        ck = self.class_k
+        if ck.gamma == "adaptive":
+            return gamma_from_action(head, tuple(ck.range))
+        return np.full(len(self.compiled.gamma_groups), ck.value)
+
+    def _control_step(self, gamma: np.ndarray) -> tuple[FilterResult, bool]:
+        race = self.race
+        self._write_context()
+        u = self._opponent_inputs()
+        u_nom = np.clip(self._ego_nominal(), race.u_lo[0], race.u_hi[0])
+        res = self._filter(u_nom, gamma)
+        u[0] = res.u
+        self._interventions.append(float(np.linalg.norm(res.u - u_nom)))
+        self.qp_solve_us.append(res.solve_us)
+        self.last_filter = res
+        u[race.crashed] = 0.0
+        for _ in range(self.sim_per_control):
+            if self.opp_model is self.model:
+                race.x = self.model.step_batch(race.x, u, race.theta)
+            else:
+                race.x[:1] = self.model.step_batch(race.x[:1], u[:1], race.theta[:1])
+                race.x[1:] = self.opp_model.step_batch(race.x[1:], u[1:], race.theta[1:])
+            np.clip(race.x, race.x_lo, race.x_hi, out=race.x)
+        race.x[race.crashed, self._v] = 0.0
+        race.steps += 1
+        return res, self._collisions()
+
+    def _write_context(self) -> None:
+        """Track context of every car into the model params (and the ego's barrier params)."""
+        race = self.race
+        s = self._track_s()
+        i = self._idx(s)
+        values = {
+            "track_heading": self._t_heading[i],
+            "track_curvature": self._t_curv[i],
+            "width_left": self._t_wl[i],
+            "width_right": self._t_wr[i],
+        }
+        for name, col in self._ctx_model.items():
+            race.theta[:, col] = values[name]
+            race.theta_filter[col] = values[name][0]
+        for b in self.compiled.ego_plan.barriers:
+            for name in TRACK_CONTEXT:
+                if name in b.param_names:
+                    race.barrier_params[b.name][b.param_names.index(name)] = values[name][0]
+
+    def _track_s(self) -> np.ndarray:
+        race = self.race
+        if self._s is None:
+            s, _ = self.track.to_frenet(race.x[:, self._p], s_hint=self._s_hint)
+            self._s_hint = s
+            return s
+        return np.mod(race.x[:, self._s], self.track.length)
+
+    def _poses(self) -> np.ndarray:
+        x = self.race.x
+        return np.column_stack([x[:, self._p], x[:, self._psi]])
+
+    def _opponent_inputs(self) -> np.ndarray:
+        race = self.race
+        u = np.zeros((race.n, 2))
+        if race.n == 1:
+            return u
+        planner = self.compiled.spec.agents.opponents.behaviour.planner
+        poses, v = self._poses()[1:], race.x[1:, self._v]
+        if planner == "pure_pursuit":
+            cmd = self.pursuit.act(poses, v, race.speed_scale)
+            u[1:] = to_model_input(cmd.steer, cmd.speed, v)
+        elif planner == "follow_the_gap":
+            all_poses = self._poses()
+            for k in range(1, race.n):
+                others = np.delete(all_poses, k, axis=0)
+                scan = self.lidar.scan(all_poses[k], others)
+                heading_err = all_poses[k, 2] - self._t_heading[self._idx(self._track_s()[k])]
+                act = self.gap.act(scan, race.speed_scale[k - 1], heading_err)
+                u[k] = to_model_input(act.steer, act.speed, race.x[k, self._v])[0]
+        else:
+            full = np.column_stack([self._poses(), race.x[:, self._v]])
+            for k in range(1, race.n):
+                cmd = self._lattices[k].act(
+                    full[k, :3], float(full[k, 3]), np.delete(full, k, axis=0), s_hint=None
+                )
+                u[k] = to_model_input(
+                    cmd.steer, cmd.speed * race.speed_scale[k - 1], race.x[k, self._v]
+                )[0]
+        return u
+
+    def _ego_nominal(self) -> np.ndarray:
+        race = self.race
+        pose, v = self._poses()[:1], race.x[:1, self._v]
+        if self.e2e:
+            steer = self.local_planner.track_plan(pose, v, self._plan)
+            return to_model_input(steer, self._plan.speed, v)[0]
+        full = np.column_stack([self._poses(), race.x[:, self._v]])
+        cmd = self._lattices[0].act(full[0, :3], float(full[0, 3]), full[1:], s_hint=None)
+        return to_model_input(cmd.steer, cmd.speed, v)[0]
+
+    def _filter(self, u_nom: np.ndarray, gamma: np.ndarray) -> FilterResult:
+        race = self.race
+        fallback = None
+        if self.compiled.fallback_fn is not None:
+            fallback = lambda: self.compiled.fallback_fn(race.x[0], race.theta[0]).full().ravel()  # noqa: E731
+        # The wall and opponent barriers are not affine in (a, beta): near h = 0 one
+        # linearisation can miss, so the rows are refined at the solution (SQP).
+        return self.filter.solve_sqp(
+            u_nom, self._barrier_rows, gamma, self._sqp_iterations, fallback=fallback
+        )
+
+    def _barrier_rows(self, u_lin: np.ndarray):
+        """(h, h_next, grad, active) of the ego's barrier rows, linearised at u_lin."""
+        race = self.race
+        rows = self.filter.nr
+        h, h_next = np.zeros(rows), np.zeros(rows)
+        grad, active = np.zeros((rows, self.model.nu)), np.zeros(rows, bool)
+        start = 0
+        opp = slice(1, race.n)
+        for b, r in zip(self.compiled.ego_plan.barriers, self._rows, strict=True):
+            k = race.n - 1 if b.pairwise else 1
+            if k:
+                xo, to = (
+                    (race.x[opp], race.theta[opp]) if b.pairwise else (race.x[0], race.theta[0])
+                )
+                sl = slice(start, start + k)
+                h[sl], h_next[sl], grad[sl] = b.rows_batch(
+                    race.x[0], u_lin, xo, race.barrier_params[b.name], race.theta_filter, to
+                )
+                active[sl] = True
+            start += r
+        return h, h_next, grad, active
+
+    def _collisions(self) -> bool:
+        """Ego contact ends the episode; an opponent that hits a wall stops where it is."""
+        race, world = self.race, self.world
+        poses = self._poses()
+        if race.n > 1:
+            hit = rectangles_overlap(
+                poses[:1, :2],
+                poses[:1, 2],
+                poses[1:, :2],
+                poses[1:, 2],
+                world.car_length_m,
+                world.car_width_m,
+            )
+            d = np.linalg.norm(poses[1:, :2] - poses[0, :2], axis=1)
+            race.min_distance = min(race.min_distance, float(d.min()))
+            if np.any(hit):
+                race.opponent_collision = True
+        # Exact footprint-boundary distance, for the cars whose footprint may reach a wall.
+        s = self._track_s()
+        i = self._idx(s)
+        ey = (
+            race.x[:, self._ey]
+            if self._ey is not None
+            else self.track.to_frenet(poses[:, :2], s_hint=s)[1]
+        )
+        reach = 0.5 * np.hypot(world.car_length_m, world.car_width_m)
+        near = (ey + reach >= self._t_wl[i] - 0.05) | (-ey + reach >= self._t_wr[i] - 0.05)
+        if near.any():
+            idx = np.flatnonzero(near)
+            clear = boundary_clearance(
+                self.segments,
+                poses[idx],
+                s[idx],
+                length=world.car_length_m,
+                width=world.car_width_m,
+            )
+            contact = idx[clear.contact]
+            race.crashed[contact[contact > 0]] = True
+            if 0 in contact:
+                race.wall_collision = True
+        return race.wall_collision or race.opponent_collision
+
+    def _reproject(self) -> None:
+        """Frenet coordinates from the positions (once per decision: removes the drift)."""
+        race = self.race
+        if self._s is None:
+            return
+        s, ey = self.track.to_frenet(race.x[:, self._p], s_hint=self._s_hint)
+        old = race.x[:, self._s]
+        race.x[:, self._s] = old + self.track.ds(s, np.mod(old, self.track.length))
+        race.x[:, self._ey] = ey
+        self._s_hint = s
+
+    # ------------------------------------------------------------------ race bookkeeping
+
+    def _progress(self) -> np.ndarray:
+        """Unwrapped arc length of every car (laps count)."""
+        if self._s is not None:
+            return self.race.x[:, self._s]
+        return self._s_hint
+
+    def _rank(self) -> int:
+        p = self._progress()
+        return 1 + int(np.sum(p[1:] > p[0]))
+
+    def _reward(self, s_before: np.ndarray, done: bool) -> float:
+        kind = self.compiled.spec.reward.kind
+        p = self._progress()
+        if kind == "dense_progress":
+            return float((p[0] - s_before[0]) / self.track.length)
+        if not done:
+            return 0.0
+        if kind == "win_lose":
+            return 1.0 if self._rank() == 1 and not self._ego_crashed() else -1.0
+        return float(np.sum(np.tanh((p[0] - p[1:]) / 5.0)))  # paper: sum tanh(d_fr / 5)
+
+    def _ego_crashed(self) -> bool:
+        return self.race.wall_collision or self.race.opponent_collision
+
+    def _info(self, results: list[FilterResult], gamma, collided: bool, done: bool) -> dict:
+        race, last = self.race, results[-1]
+        h_active = last.h[last.active] if last.active.any() else np.array([np.inf])
+        ranks = race.rank_history
+        info = {
+            "cost": float(collided),
+            "collision": collided,
+            "wall_collision": race.wall_collision,
+            "opponent_collision": race.opponent_collision,
+            "success": bool(done and self._rank() == 1 and not collided),
+            "rank": self._rank(),
+            "h": last.h.copy(),
+            "h_min": float(h_active.min()),
+            "slack": last.slack.copy(),
+            "slack_max": float(max(r.slack.max(initial=0.0) for r in results)),
+            "intervention": float(np.mean(self._interventions)),
+            "qp_status": last.status,
+            "qp_iterations": int(last.iterations),
+            "qp_infeasible": int(sum(r.infeasible for r in results)),
+            "qp_solves": len(results),
+            "fallback": int(sum(r.fallback for r in results)),
+            "gamma": np.asarray(last.gamma, dtype=float).copy(),
+            "gamma_requested": np.asarray(gamma, dtype=float).copy(),
+            "min_distance": race.min_distance,
+            "steps": race.steps,
+        }
+        if done:
+            overtakes = int(sum(max(a - b, 0) for a, b in zip(ranks[:-1], ranks[1:], strict=True)))
+            info["episode_metrics"] = {
+                "rank": float(self._rank()),
+                "win": float(info["success"]),
+                "wall_collision": float(race.wall_collision),
+                "opponent_collision": float(race.opponent_collision),
+                "lap_completed": float(self._progress()[0] >= self.track.length),
+                "lap_time_s": race.finish_time_s,
+                "overtakes": float(overtakes),
+            }
+        return info
+
+    # ------------------------------------------------------------------ observation
+
+    def _observe(self) -> np.ndarray:
+        race = self.race
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        s = self._track_s()
+        i = self._idx(s)
+        ey = race.x[:, self._ey] if self._ey is not None else np.zeros(race.n)
+        epsi = race.x[:, self._psi] - self._t_heading[i]
+        v = race.x[:, self._v]
+        ahead = self._idx(s[0] + PREVIEW_M)
+        obs[:6] = [
+            v[0],
+            ey[0],
+            np.sin(epsi[0]),
+            np.cos(epsi[0]),
+            self._t_wl[i[0]],
+            self._t_wr[i[0]],
+        ]
+        obs[6 : 6 + PREVIEW_M.size] = self._t_curv[ahead]
+        obs[6 + PREVIEW_M.size : EGO_FEATURES] = self._t_rl[ahead] - ey[0]
+        if race.n > 1:
+            p = self._progress()
+            ds = p[1:] - p[0]
+            order = np.argsort(np.abs(ds))[: self.max_opp]
+            k = 1 + order
+            rows = np.column_stack(
+                [
+                    np.ones(order.size),
+                    ds[order],
+                    ey[k] - ey[0],
+                    v[k] - v[0],
+                    np.sin(epsi[k] - epsi[0]),
+                    np.cos(epsi[k] - epsi[0]),
+                ]
+            )
+            obs[EGO_FEATURES : EGO_FEATURES + rows.size] = rows.ravel()
+        return obs
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self.race is None:
+            return None
+        from asrl_cli.envs.render import draw_racing
+
+        return draw_racing(self)

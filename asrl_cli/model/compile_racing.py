@@ -1,0 +1,157 @@
+"""Racing scenario -> CompiledRacing: car models at the simulation and the control step, the
+ego's barriers (walls, opponents) with their gamma groups, and the track with its raceline."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+
+from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
+from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan
+from asrl_cli.model.context import CompileContext
+from asrl_cli.model.dynamics import CompiledModel
+from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
+
+CAR_STATES = {"p": 2, "psi": 1, "v": 1}
+CAR_INPUTS = {"a": 1, "beta": 1}
+TRACK_CONTEXT = ("track_heading", "track_curvature", "width_left", "width_right")
+
+
+@dataclass(eq=False)
+class CompiledRacing:
+    loaded: LoadedScenario
+    model: CompiledModel  # the ego's car at the simulation step
+    opponent_model: CompiledModel
+    filter_model: CompiledModel  # the ego's car over one control period, for the CBF-QP
+    ego_plan: AgentSafetyPlan
+    gamma_groups: list[str]
+    max_opponents: int
+    fallback_fn: ca.Function | None
+    track_path: Path
+
+    @property
+    def spec(self):
+        return self.loaded.spec
+
+    @property
+    def name(self) -> str:
+        return self.loaded.spec.name
+
+    def track_and_raceline(self):
+        world = self.spec.world
+        return load_track(
+            str(self.track_path),
+            world.raceline_margin_m,
+            world.raceline_v_max_mps,
+            world.raceline_a_lat_mps2,
+        )
+
+
+@lru_cache(maxsize=8)
+def load_track(path: str, margin_m: float, v_max: float, a_lat: float):
+    """Track and its minimum-curvature raceline, computed once per process and setting."""
+    from asrl_cli.worlds.raceline import min_curvature_raceline
+    from asrl_cli.worlds.track import Track
+
+    track = Track.from_file(path)
+    raceline = min_curvature_raceline(track, margin_m, v_max=v_max, a_lat_max=a_lat)
+    return track, raceline
+
+
+def resolve_track(name: str, base_dir: Path) -> Path | None:
+    """A path relative to the scenario, or a shipped track by file name or stem."""
+    for candidate in (base_dir / name, Path(name)):
+        if candidate.is_file():
+            return candidate.resolve()
+    folder = shipped_dir("tracks")
+    for candidate in (folder / Path(name).name, folder / f"{Path(name).name}.yaml"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> CompiledRacing:
+    spec, world = loaded.spec, loaded.spec.world
+    agents = spec.agents
+    track_path = resolve_track(world.track, loaded.path.parent)
+    if track_path is None:
+        shipped = ", ".join(sorted(p.stem for p in shipped_dir("tracks").glob("*.yaml")))
+        ctx.error(("world", "track"), f"no track '{world.track}' (shipped: {shipped})")
+    else:
+        from asrl_cli.worlds.track import TrackError
+
+        try:
+            load_track(
+                str(track_path),
+                world.raceline_margin_m,
+                world.raceline_v_max_mps,
+                world.raceline_a_lat_mps2,
+            )
+        except (TrackError, ValueError) as exc:
+            ctx.error(("world", "track"), str(exc))
+    ego = model_for(agents.ego.dynamics, "ego")
+    opponent = model_for(agents.opponents.dynamics, "opponents")
+    ego_filter = model_for(agents.ego.dynamics, "ego", world.control_period_s)
+    opponent_filter = model_for(agents.opponents.dynamics, "opponents", world.control_period_s)
+    for role, model in (("ego", ego), ("opponents", opponent)):
+        if model is not None:
+            _check_car(model, role, ctx)
+    if None in (ego, opponent, ego_filter, opponent_filter) or ctx.problems:
+        ctx.raise_if_any()
+    for role, agent in (("ego", agents.ego), ("opponents", agents.opponents)):
+        ctx.guard(
+            ("agents", role, "params"), lambda a=agent: ego.params({k: 0.0 for k in a.params})
+        )
+    barriers: dict[str, CompiledBarrier] = {}
+    by_name = {b.name: (i, b) for i, b in enumerate(spec.safety.barriers)}
+    for i, b in enumerate(spec.safety.barriers):
+        compiled = compile_barrier(
+            b,
+            ego_filter,
+            opponent_filter,
+            spec.safety.other_prediction,
+            ctx,
+            ("safety", "barriers", i),
+        )
+        if compiled is not None:
+            barriers[b.name] = compiled
+    plan = _plan(agents.ego, "ego", barriers, by_name, ctx)
+    groups = list(dict.fromkeys(b.group for b in plan.barriers))
+    if not agents.ego.safety.barriers:
+        ctx.error(("agents", "ego", "safety", "barriers"), "the ego enforces no barrier")
+    max_opponents = agents.opponents.max_count or agents.opponents.count
+    if agents.opponents.count > max_opponents:
+        ctx.error(
+            ("agents", "opponents", "max_count"),
+            f"is {max_opponents}, below count {agents.opponents.count}",
+        )
+    fallback = _fallback(spec, ego_filter, ctx)
+    ctx.raise_if_any()
+    return CompiledRacing(
+        loaded=loaded,
+        model=ego,
+        opponent_model=opponent,
+        filter_model=ego_filter,
+        ego_plan=plan,
+        gamma_groups=groups,
+        max_opponents=max_opponents,
+        fallback_fn=fallback,
+        track_path=track_path,
+    )
+
+
+def _check_car(model: CompiledModel, role: str, ctx: CompileContext) -> None:
+    """Racing cars are driven by planners that command (a, beta) and read p, psi, v."""
+    path = ("agents", role, "dynamics")
+    for name, size in CAR_STATES.items():
+        if model.state.sizes.get(name) != size:
+            ctx.error(
+                path,
+                f"a racing car model needs a state '{name}' of size {size} "
+                f"(states: {model.state.sizes})",
+            )
+    if model.input.sizes != CAR_INPUTS:
+        ctx.error(path, f"a racing car model takes inputs {CAR_INPUTS}, got {model.input.sizes}")

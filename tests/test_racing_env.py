@@ -1,0 +1,133 @@
+"""The racing env: reproducibility, lap-aware progress, the wall barrier's guarantee, the
+opponent count override, the racing summary keys, and refused track files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import asrl_cli
+from asrl_cli.cli import app
+
+FIXED = {"safety.class_k.gamma": "fixed", "safety.class_k.value": "0.5"}
+
+
+def _rollout(seed: int, steps: int = 20) -> np.ndarray:
+    env = asrl_cli.make("racing_2opp")
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for t in range(steps):
+        obs, r, term, trunc, info = env.step(np.array([np.sin(t), 0.5, 0.0, 0.3], np.float32))
+        out.append(np.concatenate([obs, [r, info["cost"]], info["h"]]))
+        if term or trunc:
+            break
+    return np.concatenate(out)
+
+
+def test_same_seed_same_race():
+    np.testing.assert_array_equal(_rollout(2), _rollout(2))
+    assert not np.array_equal(_rollout(2)[:38], _rollout(3)[:38])
+
+
+def test_ego_starts_behind_and_progress_is_lap_aware():
+    env = asrl_cli.make("racing_2opp", **FIXED)
+    env.reset(seed=0)
+    inner = env.unwrapped
+    p = inner._progress()
+    assert p[0] < p[1:].min()  # the ego starts at the back (paper)
+    assert inner._rank() == 3
+    gaps = np.sort(p)[1:] - np.sort(p)[:-1]
+    assert np.all((gaps >= 3.0 - 1e-9) & (gaps <= 4.0 + 1e-9))
+
+
+def _wall_steps(episodes: int, seed0: int = 0) -> tuple[int, int]:
+    """Nominal input: full left slip at speed. Counts feasible steps and wall contacts."""
+    env = asrl_cli.make("racing_2opp", **FIXED, **{"agents.opponents.count": 0})
+    inner = env.unwrapped
+    inner._ego_nominal = lambda: np.array([3.0, 0.22])  # accelerate, steer hard into the wall
+    feasible = contacts = 0
+    for ep in range(episodes):
+        env.reset(seed=seed0 + ep)
+        for _ in range(40):
+            _, _, term, trunc, info = env.step(np.zeros(2, np.float32))
+            if info["qp_infeasible"] == 0:
+                feasible += 1
+                contacts += int(info["wall_collision"])
+            if term or trunc:
+                break
+    return feasible, contacts
+
+
+def test_filtered_car_steered_at_the_wall_never_touches_it():
+    feasible, contacts = _wall_steps(episodes=6)
+    assert feasible > 150
+    assert contacts == 0
+
+
+@pytest.mark.slow
+def test_filtered_car_never_touches_the_wall_over_500_episodes():
+    feasible, contacts = _wall_steps(episodes=500)
+    assert contacts == 0, (feasible, contacts)
+
+
+def test_opponent_count_override_and_padding():
+    env = asrl_cli.make("racing_nopp", **FIXED)
+    obs, info = env.reset(seed=1, options={"n_opponents": 5})
+    assert info["n_opponents"] == 5
+    rows = obs[26:].reshape(10, 6)
+    assert np.all(rows[:5, 0] == 1.0) and np.all(rows[5:] == 0.0)
+    with pytest.raises(ValueError):
+        env.reset(options={"n_opponents": 11})
+
+
+def test_racing_eval_summary_keys(tmp_path):
+    out = tmp_path / "race"
+    result = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "--scenario",
+            "racing_2opp",
+            "--gamma",
+            "0.5",
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "mean_rank",
+        "win_rate",
+        "wall_collision_rate",
+        "opponent_collision_rate",
+        "lap_completion_rate",
+        "mean_lap_time_s",
+        "overtakes_per_episode",
+    ):
+        assert key in summary
+    assert 1.0 <= summary["mean_rank"] <= 3.0
+    header = (out / "episodes.csv").read_text().splitlines()[0]
+    assert "rank" in header and "overtakes" in header
+
+
+def test_unusable_track_is_refused_with_its_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "asrl_track: 1\nname: bad\nwidth_m: {left: 1.0, right: 1.0}\n"
+        "points: [[0, 0], [1, 0], [1, 1]]\n"
+    )
+    scenario = tmp_path / "s.yaml"
+    from asrl_cli.scenario.registry import shipped_dir
+
+    base = (shipped_dir("scenarios") / "racing_2opp.yaml").resolve()
+    scenario.write_text(f"asrl: 1\nextends: {base}\nname: s\nworld: {{track: bad.yaml}}\n")
+    result = CliRunner().invoke(app, ["validate", str(scenario)])
+    assert result.exit_code == 2
+    assert f"{scenario.name}:4:" in result.output and "world.track" in result.output
+    assert "Traceback" not in result.output
