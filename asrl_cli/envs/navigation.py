@@ -290,6 +290,12 @@ class NavigationEnv(gym.Env):
     def n_agents(self) -> int:
         return self.ep.n
 
+    def builtin_action(self) -> np.ndarray:
+        """End-to-end action of the built-in controller: the waypoint towards the goal."""
+        to_goal = self.ep.goals[0] - self.ep.x[0, self._p]
+        dist = float(np.linalg.norm(to_goal))
+        return np.clip(to_goal / max(dist, 1e-9) * min(1.0, dist), -1.0, 1.0)
+
     @property
     def elapsed_s(self) -> float:
         return self.ep.steps * self.world.dt_s

@@ -162,6 +162,7 @@ class RacingEnv(gym.Env):
         s_rl, e_rl = track.to_frenet(self.raceline.xy)
         order = np.argsort(s_rl)
         self._t_rl = np.interp(grid, s_rl[order], e_rl[order], period=track.length)
+        self._t_vrl = np.interp(grid, s_rl[order], self.raceline.v[order], period=track.length)
         self._n_table = n
 
     def _idx(self, s: np.ndarray) -> np.ndarray:
@@ -287,6 +288,19 @@ class RacingEnv(gym.Env):
     @property
     def n_agents(self) -> int:
         return self.race.n
+
+    def builtin_action(self) -> np.ndarray:
+        """End-to-end action of the built-in controller: aim at the raceline, at 0.9 of its
+        speed profile (the ego's speed gain in the paper's ablation, v_opp/v_ego = scale/0.9)."""
+        race = self.race
+        s = self._track_s()[0]
+        look = self.local_planner.lookahead(race.x[:1, self._v])[0]
+        i = self._idx(s + look)
+        e_rl = self._t_rl[i]
+        room = (self._t_wl[i] if e_rl >= 0 else self._t_wr[i]) - self.local_planner.lateral_margin_m
+        v_target = 0.9 * self._t_vrl[i]
+        speed = 2.0 * v_target / self.local_planner.v_max_mps - 1.0
+        return np.clip(np.array([e_rl / max(room, 1e-6), speed]), -1.0, 1.0)
 
     @property
     def elapsed_s(self) -> float:

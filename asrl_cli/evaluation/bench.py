@@ -11,6 +11,14 @@ from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.runner import BuiltinController
 
 
+def decisions_per_rl_step(env) -> int:
+    """Env (navigation: simulation; racing: control) steps per RL step."""
+    world = env.unwrapped.world
+    if world.kind == "racing":
+        return round(world.rl_step_s / world.control_period_s)
+    return world.frame_skip
+
+
 def bench_scenario(
     scenario: str, counts: Sequence[int], steps: int, gamma: float, overrides: Sequence[str] = ()
 ) -> list[dict]:
@@ -21,20 +29,25 @@ def bench_scenario(
     negative: the other robots do not move as the filter predicts (zero input)."""
     over = [*overrides, "safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
     base = compile_file(scenario, over)
+    racing = base.spec.world.kind == "racing"
+    capacity = base.max_opponents + 1 if racing else base.max_agents
     rows = []
     for n in counts:
-        if n > base.max_agents:
+        if n <= capacity:
+            compiled = base
+        elif racing:
+            compiled = compile_file(scenario, [*over, f"agents.opponents.max_count={n - 1}"])
+        else:
             compiled = compile_file(
                 scenario, [*over, f"world.n_agents={n}", f"world.max_agents={n}"]
             )
-        else:
-            compiled = base
         env = env_from_compiled(compiled)
         controller = BuiltinController(env)
         rl_times, sim_steps, negative, decisions = [], 0, 0, 0
         env.qp_solve_us.clear()
         seed = 0
-        obs, _ = env.reset(seed=seed, options={"n_agents": n})
+        options = {"n_opponents": n - 1} if racing else {"n_agents": n}
+        obs, _ = env.reset(seed=seed, options=options)
         for _ in range(3):  # warm-up: first calls build cached maps
             obs, *_ = env.step(controller.act(obs))
         env.qp_solve_us.clear()
@@ -47,7 +60,7 @@ def bench_scenario(
             decisions += 1
             if terminated or truncated:
                 seed += 1
-                obs, _ = env.reset(seed=seed, options={"n_agents": n})
+                obs, _ = env.reset(seed=seed, options=options)
         rl = np.array(rl_times) * 1e3
         qp = np.array(env.qp_solve_us)
         per_sim = rl.sum() / sim_steps
@@ -56,14 +69,15 @@ def bench_scenario(
                 "n_agents": n,
                 "rl_step_ms_median": float(np.median(rl)),
                 "rl_step_ms_p95": float(np.percentile(rl, 95)),
-                "env_step_ms_median": float(np.median(rl) / env.world.frame_skip),
+                # navigation: one simulation step; racing: one control step (2 simulation steps)
+                "env_step_ms_median": float(np.median(rl) / decisions_per_rl_step(env)),
                 "env_step_ms_mean": float(per_sim),
                 "qp_solve_us_median": float(np.median(qp)),
                 "qp_solve_us_p95": float(np.percentile(qp, 95)),
                 "rl_steps_per_s": float(1e3 / rl.mean()),
                 "h_negative_rate": negative / decisions,
                 "rl_steps": decisions,
-                "max_agents": compiled.max_agents,
+                "capacity_agents": compiled.max_opponents + 1 if racing else compiled.max_agents,
             }
         )
     return rows

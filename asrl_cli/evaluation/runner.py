@@ -27,11 +27,13 @@ class Controller(Protocol):
 class BuiltinController:
     """Drives an env whose gamma is fixed by the scenario (S-CBF / OD-CBF).
 
-    In end-to-end scenarios the waypoint head points straight at the goal (the observation's
-    first two entries are the goal relative to the ego), so the MPC behaves as in ablation."""
+    In end-to-end scenarios the action head takes the env's `builtin_action()`: navigation
+    points the waypoint at the goal, racing follows the raceline at full target speed, so the
+    nominal behaves as the ablation's built-in controller does."""
 
     def __init__(self, env: gym.Env):
-        self.heads = env.unwrapped.action_heads
+        self.env = env.unwrapped
+        self.heads = self.env.action_heads
         if self.heads.get("gamma"):
             raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
 
@@ -39,13 +41,9 @@ class BuiltinController:
         pass
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        n = self.heads.get("action", 0)
-        if n == 0:
+        if self.heads.get("action", 0) == 0:
             return np.zeros(0, dtype=np.float32)
-        direction = obs[:2] / max(float(np.linalg.norm(obs[:2])), 1e-9)
-        return np.clip(direction * min(1.0, float(np.linalg.norm(obs[:2]))), -1, 1).astype(
-            np.float32
-        )
+        return np.asarray(self.env.builtin_action(), dtype=np.float32)
 
 
 class PolicyController:
