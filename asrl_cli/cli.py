@@ -77,6 +77,56 @@ def validate(
         raise typer.Exit(2)
 
 
+track_app = typer.Typer(help="Race tracks: show, import, raceline.", no_args_is_help=True)
+app.add_typer(track_app, name="track")
+
+
+@track_app.command("show")
+@user_errors
+def track_show(
+    track: Annotated[Path, typer.Argument(help="Track file (.yaml or centerline .csv).")],
+    out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("track.png"),
+    margin: Annotated[float | None, typer.Option(help="Raceline boundary margin, m.")] = None,
+) -> None:
+    """Plot centerline, boundaries and the raceline coloured by speed."""
+    from asrl_cli.worlds.track_commands import show_track
+
+    console.print(f"wrote {show_track(track, out, raceline_margin_m=margin)}")
+
+
+@track_app.command("import")
+@user_errors
+def track_import(
+    csv: Annotated[
+        Path, typer.Argument(help="Centerline CSV: x_m, y_m, w_tr_right_m, w_tr_left_m")
+    ],
+    out: Annotated[Path, typer.Option(help="Track YAML to write.")],
+    reverse: Annotated[bool, typer.Option(help="Drive the other way round.")] = False,
+) -> None:
+    """Import a centerline CSV (commas or semicolons, # comments) as a track file."""
+    from asrl_cli.worlds.track_commands import import_track
+
+    summary = import_track(csv, out, reverse=reverse)
+    console.print(
+        f"wrote {out}: {summary['length_m']:.1f} m, min radius {summary['min_radius_m']:.2f} m"
+    )
+
+
+@track_app.command("raceline")
+@user_errors
+def track_raceline(
+    track: Annotated[Path, typer.Argument(help="Track file.")],
+    margin: Annotated[float, typer.Option(help="Boundary margin, m.")] = 0.355,
+    out: Annotated[Path | None, typer.Option(help="7-column raceline CSV to write.")] = None,
+) -> None:
+    """Minimum-curvature raceline (osqp) and its velocity profile."""
+    from asrl_cli.worlds.track_commands import compute_raceline
+
+    summary = compute_raceline(track, margin_m=margin, out_csv=out)
+    for key, value in summary.items():
+        console.print(f"  {key}: {value}", markup=False)
+
+
 @app.command()
 def schema() -> None:
     """Print the JSON Schema of scenario files (for editor completion and validation)."""
@@ -170,40 +220,39 @@ def _gamma_overrides(gamma: float | None, od_cbf: float | None) -> list[str]:
     return []
 
 
-@app.command(name="eval")
-@user_errors
-def eval_cmd(
-    scenario: Annotated[str, typer.Option(help="Scenario file or shipped name.")],
-    gamma: Annotated[float | None, typer.Option(help="Fixed gamma (S-CBF).")] = None,
-    od_cbf: Annotated[
-        float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")
-    ] = None,
-    policy: Annotated[Path | None, typer.Option(help="A trained policy file (.pt).")] = None,
-    stochastic: Annotated[bool, typer.Option(help="Sample the policy's actions.")] = False,
-    episodes: Annotated[int, typer.Option(min=1)] = 100,
-    seed: int = 0,
-    n_agents: Annotated[int | None, typer.Option(help="Force the number of robots.")] = None,
-    out: Annotated[
-        Path | None, typer.Option(help="Directory for summary.json and episodes.csv.")
-    ] = None,
-    set_: SetOption = None,
-) -> None:
-    """Evaluate a controller over seeded episodes: a table, OUT/summary.json, OUT/episodes.csv."""
+PolicyOption = Annotated[Path | None, typer.Option(help="A trained policy file (.pt).")]
+GammaOption = Annotated[float | None, typer.Option(help="Fixed gamma (S-CBF).")]
+OdOption = Annotated[float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")]
+NominalOption = Annotated[
+    str | None,
+    typer.Option(help="Racing: the ego's built-in low level, local_plan or lattice (ablation)."),
+]
+
+
+def _setup_controller(
+    scenario: str,
+    overrides: list[str],
+    gamma: float | None,
+    od_cbf: float | None,
+    policy: Path | None,
+    stochastic: bool,
+    nominal: str | None,
+    seed: int,
+    render_mode: str | None = None,
+):
+    """The env and controller of eval/render: a fixed gamma, OD-CBF, or a trained policy."""
     from asrl_cli.envs.factory import compile_file, env_from_compiled
-    from asrl_cli.evaluation.runner import (
-        BuiltinController,
-        PolicyController,
-        episode_seeds,
-        run_episodes,
-        summarize,
-        write_results,
-    )
+    from asrl_cli.evaluation.runner import BuiltinController, PolicyController
 
     if policy is not None and (gamma is not None or od_cbf is not None):
         raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
-    overrides = [*(set_ or []), *_gamma_overrides(gamma, od_cbf)]
+    if policy is None and gamma is None and od_cbf is None:
+        raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
+    overrides = [*overrides, *_gamma_overrides(gamma, od_cbf)]
+    if nominal is not None:
+        overrides.append(f"agents.ego.nominal.kind={nominal}")
     compiled = compile_file(scenario, overrides)
-    env = env_from_compiled(compiled)
+    env = env_from_compiled(compiled, render_mode=render_mode)
     if policy is not None:
         from asrl_cli.rl import LoadedPolicy
 
@@ -211,16 +260,45 @@ def eval_cmd(
         env = loaded.wrap_env(env)
         loaded.check_spaces(env.observation_space, env.action_space)
         controller = PolicyController(loaded, deterministic=not stochastic)
+        label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
         if stochastic:
             import torch
 
             torch.manual_seed(seed)  # sampled actions are reproducible too
-        label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
     else:
         controller = BuiltinController(env)
         label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
+    return compiled, env, controller, label
+
+
+@app.command(name="eval")
+@user_errors
+def eval_cmd(
+    scenario: Annotated[str, typer.Option(help="Scenario file or shipped name.")],
+    gamma: GammaOption = None,
+    od_cbf: OdOption = None,
+    policy: PolicyOption = None,
+    stochastic: Annotated[bool, typer.Option(help="Sample the policy's actions.")] = False,
+    nominal: NominalOption = None,
+    episodes: Annotated[int, typer.Option(min=1)] = 100,
+    seed: int = 0,
+    n_agents: Annotated[int | None, typer.Option(help="Navigation: number of robots.")] = None,
+    n_opponents: Annotated[int | None, typer.Option(help="Racing: number of opponents.")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Directory for summary.json and episodes.csv.")
+    ] = None,
+    set_: SetOption = None,
+) -> None:
+    """Evaluate a controller over seeded episodes: a table, OUT/summary.json, OUT/episodes.csv."""
+    from asrl_cli.evaluation.runner import episode_seeds, run_episodes, summarize, write_results
+
+    compiled, env, controller, label = _setup_controller(
+        scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, seed
+    )
     seeds = episode_seeds(seed, episodes)
-    options = {"n_agents": n_agents} if n_agents else None
+    options = {
+        k: v for k, v in (("n_agents", n_agents), ("n_opponents", n_opponents)) if v is not None
+    } or None
     with _progress() as progress:
         task = progress.add_task(f"eval {compiled.name}", total=episodes)
         records = run_episodes(
@@ -237,6 +315,32 @@ def eval_cmd(
     if out is not None:
         write_results(out, records, summary)
         console.print(f"wrote {out / 'summary.json'} and {out / 'episodes.csv'}")
+
+
+@app.command()
+@user_errors
+def render(
+    scenario: Annotated[str, typer.Option(help="Scenario file or shipped name.")],
+    out: Annotated[Path, typer.Option(help="GIF to write (MP4 when ffmpeg is present).")],
+    gamma: GammaOption = None,
+    od_cbf: OdOption = None,
+    policy: PolicyOption = None,
+    nominal: NominalOption = None,
+    seed: int = 0,
+    set_: SetOption = None,
+) -> None:
+    """Record one seeded episode as an animation, with the gamma trace beside the scene."""
+    from asrl_cli.evaluation.record import record_episode
+    from asrl_cli.evaluation.runner import episode_seeds
+
+    _, env, controller, label = _setup_controller(
+        scenario, list(set_ or []), gamma, od_cbf, policy, False, nominal, seed, "rgb_array"
+    )
+    summary = record_episode(env, controller, episode_seeds(seed, 1)[0], out)
+    console.print(
+        f"wrote {summary['path']}: {summary['frames']} frames, return {summary['return']:.3f}, "
+        f"{'collision' if summary['collision'] else 'no collision'} ({label})"
+    )
 
 
 def _progress() -> Progress:

@@ -32,7 +32,7 @@ A_BRAKE_MAX = 5.0
 V_MAX = 8.0
 
 
-class RacelineError(RuntimeError):
+class RacelineError(ValueError):
     """The raceline optimisation failed (e.g. the QP solver did not converge)."""
 
 
