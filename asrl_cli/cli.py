@@ -407,6 +407,29 @@ def train(
 
 @app.command()
 @user_errors
+def ship(
+    run: Annotated[Path, typer.Argument(help="Training run directory.")],
+    name: Annotated[str, typer.Option(help="File name in policies/.")],
+    scenario: Annotated[str, typer.Option(help="Scenario to evaluate on.")],
+    gammas: Annotated[
+        str, typer.Option(help="Fixed gammas to compare with.")
+    ] = "0.1,0.3,0.5,0.7,0.9",
+    episodes: int = 100,
+    seed: int = 0,
+    command: Annotated[str, typer.Option(help="The training command, for the card.")] = "",
+) -> None:
+    """Copy a run's best policy to policies/ with its card, curves and a fixed-gamma comparison."""
+    from asrl_cli.evaluation.ship import ship as ship_policy
+
+    values = [float(g) for g in gammas.split(",") if g.strip()]
+    target = ship_policy(
+        run, name, scenario, values, episodes, seed, command or f"asrl train {scenario}"
+    )
+    console.print(f"wrote {target} and its card {target.with_suffix('.md')}")
+
+
+@app.command()
+@user_errors
 def plot(
     runs: Annotated[list[Path], typer.Argument(help="Training run directories.")],
     out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("curves.png"),

@@ -131,3 +131,34 @@ def test_unusable_track_is_refused_with_its_line(tmp_path):
     assert result.exit_code == 2
     assert f"{scenario.name}:4:" in result.output and "world.track" in result.output
     assert "Traceback" not in result.output
+
+
+def test_track_and_render_commands(tmp_path):
+    runner = CliRunner()
+    png = tmp_path / "track.png"
+    result = runner.invoke(app, ["track", "show", "tracks/oval.yaml", "--out", str(png)])
+    assert result.exit_code == 0, result.output
+    assert png.stat().st_size > 10_000
+    csv = tmp_path / "rl.csv"
+    result = runner.invoke(app, ["track", "raceline", "tracks/oval.yaml", "--out", str(csv)])
+    assert result.exit_code == 0, result.output
+    assert len(csv.read_text().strip().splitlines()) > 100
+    gif = tmp_path / "ep.gif"
+    result = runner.invoke(app, ["render", "--scenario", "racing_2opp", "--gamma", "0.5",
+                                 "--nominal", "lattice", "--seed", "3", "--out", str(gif),
+                                 "--set", "world.timeout_s=1.0"])
+    assert result.exit_code == 0, result.output
+    assert gif.stat().st_size > 10_000
+    result = runner.invoke(app, ["track", "show", "nowhere.yaml"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+
+
+def test_eval_ablation_with_more_opponents(tmp_path):
+    out = tmp_path / "abl"
+    result = CliRunner().invoke(app, [
+        "eval", "--scenario", "racing_nopp", "--gamma", "0.5", "--nominal", "lattice",
+        "--n-opponents", "4", "--episodes", "1", "--out", str(out),
+        "--set", "world.timeout_s=2.0"])
+    assert result.exit_code == 0, result.output
+    rows = (out / "episodes.csv").read_text().splitlines()
+    assert rows[1].split(",")[2] == "5"  # n_agents: the ego and 4 opponents

@@ -225,6 +225,7 @@ class RacingEnv(gym.Env):
             rank_history=[],
         )
         self._s_hint = np.mod(s0, length)
+        self._views = {"x0": x[0], "x_opp": x[1:], "theta0": theta[0], "theta_opp": theta[1:]}
         self._lattices = self._make_lattices(n)
         self._plan = None
         self.last_filter = None
@@ -324,8 +325,8 @@ class RacingEnv(gym.Env):
         self.last_filter = res
         u[race.crashed] = 0.0
         for _ in range(self.sim_per_control):
-            if self.opp_model is self.model:
-                race.x = self.model.step_batch(race.x, u, race.theta)
+            if self.opp_model is self.model:  # in place: the views below stay valid
+                self.model.native_step.batch(race.x, u, race.theta, out=[race.x])
             else:
                 race.x[:1] = self.model.step_batch(race.x[:1], u[:1], race.theta[:1])
                 race.x[1:] = self.opp_model.step_batch(race.x[1:], u[1:], race.theta[1:])

@@ -1,0 +1,137 @@
+"""Shipping a trained policy: `policies/<name>.pt` with its card (`<name>.md`) and learning
+curves (`<name>_curves.png`), evaluated next to fixed-gamma CBFs on the same seeds."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from asrl_cli.envs.factory import compile_file, env_from_compiled
+from asrl_cli.evaluation.plots import plot_runs
+from asrl_cli.evaluation.runner import (
+    BuiltinController,
+    PolicyController,
+    episode_seeds,
+    run_episodes,
+    summarize,
+)
+
+KEYS = (
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "mean_return",
+    "mean_length_steps",
+    "mean_gamma",
+    "mean_rank",
+    "win_rate",
+)
+
+
+def evaluate_policy_and_baselines(
+    policy_path: Path,
+    scenario: str,
+    gammas: list[float],
+    episodes: int,
+    seed: int,
+    nominal: str | None = None,
+) -> dict:
+    """Summaries of the policy and of S-CBF at each gamma, over the same episode seeds."""
+    from asrl_cli.rl import LoadedPolicy
+
+    seeds = episode_seeds(seed, episodes)
+    extra = [f"agents.ego.nominal.kind={nominal}"] if nominal else []
+    compiled = compile_file(scenario, extra)
+    policy = LoadedPolicy.load(policy_path)
+    env = policy.wrap_env(env_from_compiled(compiled))
+    policy.check_spaces(env.observation_space, env.action_space)
+    metrics = getattr(env.unwrapped, "summary_metrics", None)
+    out = {
+        "adaptive (policy)": summarize(
+            run_episodes(env, PolicyController(policy), seeds),
+            seed=seed,
+            scenario_sha256=compiled.loaded.sha256,
+            controller=str(policy_path),
+            domain_metrics=metrics,
+        )
+    }
+    for g in gammas:
+        fixed = compile_file(
+            scenario, [*extra, "safety.class_k.gamma=fixed", f"safety.class_k.value={g}"]
+        )
+        env_g = env_from_compiled(fixed)
+        out[f"S-CBF gamma={g:g}"] = summarize(
+            run_episodes(env_g, BuiltinController(env_g), seeds),
+            seed=seed,
+            scenario_sha256=fixed.loaded.sha256,
+            controller=f"S-CBF {g}",
+            domain_metrics=metrics,
+        )
+    return out
+
+
+def ship(
+    run: Path,
+    name: str,
+    scenario: str,
+    gammas: list[float],
+    episodes: int,
+    seed: int,
+    command: str,
+    dest: Path = Path("policies"),
+) -> Path:
+    """Copy the run's best policy, evaluate it, and write its card and curves."""
+    dest.mkdir(parents=True, exist_ok=True)
+    best = run / "checkpoints" / "best.pt"
+    if not best.is_file():
+        best = run / "checkpoints" / "last.pt"
+    target = dest / f"{name}.pt"
+    shutil.copyfile(best, target)
+    curves = plot_runs([run], dest / f"{name}_curves.png")
+    results = evaluate_policy_and_baselines(target, scenario, gammas, episodes, seed)
+    (dest / f"{name}_eval.json").write_text(json.dumps(results, indent=2) + "\n")
+    config = json.loads((run / "config.json").read_text())
+    rows = [r for r in (run / "progress.csv").read_text().strip().splitlines()]
+    header, last = rows[0].split(","), rows[-1].split(",")
+    final = dict(zip(header, last, strict=True))
+    keys = [k for k in KEYS if any(k in r for r in results.values())]
+    table = ["| controller | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for label, r in results.items():
+        table.append(f"| {label} | " + " | ".join(f"{r[k]:.3f}" for k in keys) + " |")
+    steps, wall_min = int(float(final["steps"])), float(final["wall_s"]) / 60
+    pid = f"({config['pid_kp']}, {config['pid_ki']}, {config['pid_kd']})"
+    rollout = (
+        f"return {float(final['return_mean']):.3f}, cost {float(final['cost_mean']):.3f}, "
+        f"lambda {float(final['lambda']):.3f}, gamma {float(final['gamma_mean']):.3f} "
+        f"+- {float(final['gamma_std']):.3f}"
+    )
+    card = "\n".join(
+        [
+            f"# Policy `{name}`",
+            "",
+            f"Trained here with asrl on this machine kind (2 CPU cores), scenario `{scenario}`:",
+            "",
+            f"    {command}",
+            "",
+            f"- steps: {steps:,} (the paper trains 1,000,000; {config['total_steps']:,} requested)",
+            f"- wall time: {wall_min:.1f} min ({float(final['sps']):.0f} env steps/s at the end)",
+            f"- seed {config['seed']}, frame stack {config['frame_stack']}, "
+            f"{config['distribution']} actor, PID gains {pid}, cost limit {config['cost_limit']}",
+            f"- last training rollout: {rollout}",
+            "- the run's `checkpoints/best.pt` (best evaluation within the cost limit)",
+            "",
+            f"## Evaluation on the same {episodes} seeded episodes (seed {seed})",
+            "",
+            *table,
+            "",
+            f"Reproduce: `asrl eval --policy policies/{name}.pt --scenario {scenario} "
+            f"--episodes {episodes} --seed {seed}`, and for a fixed gamma "
+            f"`asrl eval --scenario {scenario} --gamma G --episodes {episodes} --seed {seed}`.",
+            "",
+            f"![learning curves]({curves.name})",
+            "",
+        ]
+    )
+    (dest / f"{name}.md").write_text(card)
+    return target
