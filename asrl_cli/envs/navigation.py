@@ -15,7 +15,7 @@ import numpy as np
 from asrl_cli.behaviours.mpc import build_lq_mpc
 from asrl_cli.model.compile import CompiledScenario, sample
 from asrl_cli.model.native import NativeFunction
-from asrl_cli.safety.classk import gamma_from_action
+from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter
 from asrl_cli.safety.small_qp import build_projection
 from asrl_cli.worlds.navigation import spawn
@@ -78,30 +78,12 @@ class NavigationEnv(gym.Env):
         self._rows_per_barrier = [
             compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
-        row_group = np.concatenate(
-            [
-                np.full(r, compiled.gamma_groups.index(b.group))
-                for r, b in zip(self._rows_per_barrier, compiled.ego_plan.barriers, strict=True)
-            ]
-        )
-        inf = spec.safety.infeasible
-        self.filter = SafetyFilter(
+        self.filter = SafetyFilter.for_barriers(
+            spec.safety,
             self.model.nu,
-            row_group,
-            len(compiled.gamma_groups),
-            mode=self.class_k.gamma,
-            gamma_range=tuple(self.class_k.range),
-            decay_penalty=self.class_k.decay_penalty,
-            slack_penalty=inf.slack_penalty,
-            policy=inf.policy,
-            input_weights=None
-            if spec.safety.input_weights is None
-            else np.array(spec.safety.input_weights),
-            eps_abs=spec.safety.solver.eps_abs,
-            eps_rel=spec.safety.solver.eps_rel,
-            max_iter=spec.safety.solver.max_iter,
-            rho=spec.safety.solver.rho,
-            polish=spec.safety.solver.polish,
+            compiled.ego_plan.barriers,
+            self._rows_per_barrier,
+            compiled.gamma_groups,
         )
         # Controllers compiled to C once (cached on disk across processes).
         agents = spec.agents
@@ -301,10 +283,7 @@ class NavigationEnv(gym.Env):
         return self.ep.steps * self.world.dt_s
 
     def _gamma(self, head: np.ndarray) -> np.ndarray:
-        ck = self.class_k
-        if ck.gamma == "adaptive":
-            return gamma_from_action(head, tuple(ck.range))
-        return np.full(len(self.compiled.gamma_groups), ck.value)
+        return gammas(self.class_k, len(self.compiled.gamma_groups), head)
 
     def _sim_step(self, waypoint, gamma, stats: _StepStats):
         ep, w = self.ep, self.work

@@ -25,7 +25,7 @@ from asrl_cli.behaviours.pure_pursuit import PurePursuit
 from asrl_cli.behaviours.vehicle_control import to_model_input
 from asrl_cli.model.compile import sample
 from asrl_cli.model.compile_racing import TRACK_CONTEXT, CompiledRacing
-from asrl_cli.safety.classk import gamma_from_action
+from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, rectangles_overlap
 from asrl_cli.worlds.lidar import Lidar
@@ -100,30 +100,12 @@ class RacingEnv(gym.Env):
         }
         self._tables()
         self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
-        row_group = np.concatenate(
-            [
-                np.full(r, compiled.gamma_groups.index(b.group))
-                for r, b in zip(self._rows, compiled.ego_plan.barriers, strict=True)
-            ]
-        )
-        inf = spec.safety.infeasible
-        self.filter = SafetyFilter(
+        self.filter = SafetyFilter.for_barriers(
+            spec.safety,
             self.model.nu,
-            row_group,
-            len(compiled.gamma_groups),
-            mode=self.class_k.gamma,
-            gamma_range=tuple(self.class_k.range),
-            decay_penalty=self.class_k.decay_penalty,
-            slack_penalty=inf.slack_penalty,
-            policy=inf.policy,
-            input_weights=None
-            if spec.safety.input_weights is None
-            else np.array(spec.safety.input_weights),
-            eps_abs=spec.safety.solver.eps_abs,
-            eps_rel=spec.safety.solver.eps_rel,
-            max_iter=spec.safety.solver.max_iter,
-            rho=spec.safety.solver.rho,
-            polish=spec.safety.solver.polish,
+            compiled.ego_plan.barriers,
+            self._rows,
+            compiled.gamma_groups,
         )
         self.segments = TrackSegments(self.track)
         self.pursuit = PurePursuit(self.raceline)
@@ -308,10 +290,7 @@ class RacingEnv(gym.Env):
         return self.race.steps * self.world.control_period_s
 
     def _gamma(self, head: np.ndarray) -> np.ndarray:
-        ck = self.class_k
-        if ck.gamma == "adaptive":
-            return gamma_from_action(head, tuple(ck.range))
-        return np.full(len(self.compiled.gamma_groups), ck.value)
+        return gammas(self.class_k, len(self.compiled.gamma_groups), head)
 
     def _control_step(self, gamma: np.ndarray) -> tuple[FilterResult, bool]:
         race = self.race

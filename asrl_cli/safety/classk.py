@@ -17,3 +17,11 @@ def action_from_gamma(gamma: np.ndarray, gamma_range: tuple[float, float]) -> np
     lo, hi = gamma_range
     g = np.clip(np.asarray(gamma, dtype=float), lo, hi)
     return np.zeros_like(g) if hi == lo else 2.0 * (g - lo) / (hi - lo) - 1.0
+
+
+def gammas(class_k, n_groups: int, head: np.ndarray) -> np.ndarray:
+    """The gamma per group for a step: from the policy's head (adaptive), else the scenario's
+    value (fixed, or the nominal gamma of OD-CBF)."""
+    if class_k.gamma == "adaptive":
+        return gamma_from_action(head, tuple(class_k.range))
+    return np.full(n_groups, class_k.value)

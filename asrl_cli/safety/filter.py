@@ -129,6 +129,35 @@ class SafetyFilter:
         )
         self._core = getattr(self.solver, "_solver", None)
 
+    @classmethod
+    def for_barriers(cls, safety, n_inputs: int, barriers, rows_per_barrier, groups):
+        """The filter of a scenario's `safety:` block: one row block per barrier (its rows,
+        e.g. one per possible neighbour), each row in its barrier's gamma group."""
+        row_group = np.concatenate(
+            [
+                np.full(r, groups.index(b.group))
+                for r, b in zip(rows_per_barrier, barriers, strict=True)
+            ]
+        )
+        ck, inf, solver = safety.class_k, safety.infeasible, safety.solver
+        weights = None if safety.input_weights is None else np.array(safety.input_weights)
+        return cls(
+            n_inputs,
+            row_group,
+            len(groups),
+            mode=ck.gamma,
+            gamma_range=tuple(ck.range),
+            decay_penalty=ck.decay_penalty,
+            slack_penalty=inf.slack_penalty,
+            policy=inf.policy,
+            input_weights=weights,
+            eps_abs=solver.eps_abs,
+            eps_rel=solver.eps_rel,
+            max_iter=solver.max_iter,
+            rho=solver.rho,
+            polish=solver.polish,
+        )
+
     def reset(self) -> None:
         """Forget the warm start, so an episode's solutions do not depend on the previous one."""
         self.solver.warm_start(x=np.zeros(self.nu + self.n_gvars + self.nr), y=np.zeros(self.n_con))
