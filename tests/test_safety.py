@@ -275,3 +275,45 @@ def test_lq_mpc_equals_the_condensed_least_squares_solution():
         rhs.append(np.zeros(2 * horizon))
         u_ls = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0][:2]
         np.testing.assert_allclose(u_riccati, u_ls, rtol=1e-4, atol=1e-4)
+
+
+def test_racing_opponent_barrier_stays_nonnegative_where_feasible():
+    """The racing opponent barrier (not affine in (a, beta)): with SQP refinement, against an
+    opponent that drives straight as predicted, h >= 0 on every step whose final rows meet the
+    CBF condition exactly (>= 2000 steps)."""
+    compiled = compile_file("racing_2opp")
+    model = compiled.filter_model
+    b = next(b for b in compiled.ego_plan.barriers if b.name == "opponent")
+    assert not b.affine_in_u
+    theta = model.param_defaults
+    _, _, u_lo, u_hi = model.bounds(theta)
+    filt = SafetyFilter(2, np.zeros(1, int), 1, mode="fixed", gamma_range=(0.01, 1.0),
+                        decay_penalty=0.0, slack_penalty=100.0, policy="slack")
+    filt.set_input_bounds(u_lo, u_hi)
+    rng = np.random.default_rng(5)
+    checked = 0
+    while checked < 2000:
+        ego = np.array([0.0, 0.0, 0.0, rng.uniform(2, 7), 0.0, 0.0])
+        opp = np.array([rng.uniform(2, 6), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3),
+                        rng.uniform(0, 3), 0.0, 0.0])
+        tb = b.param_defaults
+        if b.values_batch(ego, opp, tb)[0] < 0:
+            continue
+        gamma = np.array([rng.uniform(0.05, 1.0)])
+        for _ in range(30):
+            def rows_at(u, ego=ego, opp=opp):
+                h, hn, g = b.rows_batch(ego, u, opp, tb, theta, theta)
+                return h, hn, g, np.ones(1, bool)
+
+            u_nom = np.array([9.0, 0.0])  # full throttle into the car ahead
+            res = filt.solve_sqp(u_nom, rows_at, gamma, iterations=8)
+            h, h_exact, _, _ = rows_at(res.u)
+            ego = model.step_batch(ego[None], res.u[None], theta[None])[0]
+            opp = model.step_batch(opp[None], np.zeros((1, 2)), theta[None])[0]
+            h_new = b.values_batch(ego, opp, tb)[0]
+            np.testing.assert_allclose(h_new, h_exact[0], atol=1e-9)  # prediction is exact
+            if not res.infeasible and h_exact[0] >= (1 - gamma[0]) * h[0] - 1e-6:
+                assert h_new >= -1e-6
+                checked += 1
+            if h_new < 0:
+                break
