@@ -17,7 +17,7 @@ from asrl_cli.model.compile import CompiledScenario, sample
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter
-from asrl_cli.safety.small_qp import build_projection
+from asrl_cli.safety.small_qp import build_others_filter
 from asrl_cli.worlds.navigation import spawn
 
 ROW_FEATURES = 7  # present, dx, dy, dvx, dvy, dgx, dgy
@@ -41,8 +41,6 @@ class Episode:
     start_distance: float
     target: np.ndarray  # (n, nx) MPC target states: goal position, zero velocity
     owners: np.ndarray  # reactive robots
-    pair_owner: np.ndarray  # (owner, other) pairs of the reactive robots' barrier rows
-    pair_other: np.ndarray
     steps: int = 0
     min_distance: float = np.inf
 
@@ -98,12 +96,14 @@ class NavigationEnv(gym.Env):
             )
             for role in ("ego", "others")
         }
-        self._others_rows = sum(
-            compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.others_plan.barriers
-        )
-        self._project = (
-            NativeFunction(build_projection(self.model.nu, self._others_rows))
-            if self._others_rows
+        others = compiled.others_plan
+        self._others_filter = (
+            NativeFunction(
+                build_others_filter(
+                    others.barriers, self.model, compiled.max_agents - 1, others.gamma
+                )
+            )
+            if others.barriers
             else None
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
@@ -142,8 +142,6 @@ class NavigationEnv(gym.Env):
         target = np.zeros_like(x)
         target[:, self._p] = goals
         owners = np.flatnonzero(reactive)
-        pair_owner = np.repeat(owners, n - 1)
-        pair_other = np.array([j for i in owners for j in range(n) if j != i], dtype=int)
         self.ep = Episode(
             n=n,
             x=x,
@@ -159,8 +157,6 @@ class NavigationEnv(gym.Env):
             start_distance=float(np.linalg.norm(goals[0] - starts[0])),
             target=target,
             owners=owners,
-            pair_owner=pair_owner,
-            pair_other=pair_other,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
         self.work = self._workspace(self.ep)
@@ -196,24 +192,32 @@ class NavigationEnv(gym.Env):
             # Output views into the QP's row arrays: the compiled rows land in place.
             w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
             start += r
-        pairs, owners, m = ep.pair_owner.size, ep.owners.size, self._others_rows
-        w.pair_u, w.pair_xe, w.pair_xo = (
-            np.zeros((pairs, nu)),
-            np.zeros((pairs, model.nx)),
-            np.zeros((pairs, model.nx)),
+        # The reactive robots' filters: each sees every other robot in a fixed number of
+        # neighbour slots; unused slots point at a far-away dummy row with used = 0.
+        owners, m = ep.owners, self.compiled.max_agents - 1
+        idx = np.full((owners.size, m), n, dtype=int)
+        for r, i in enumerate(owners):
+            nbrs = [j for j in range(n) if j != i]
+            idx[r, : len(nbrs)] = nbrs
+        w.nbr_idx = idx
+        w.x_pad = np.zeros((n + 1, model.nx))
+        w.x_pad[n, self._p] = 1e4  # the dummy neighbour
+        w.nbr_x = np.zeros((owners.size, m, model.nx))
+        w.nbr_x_flat = w.nbr_x.reshape(owners.size, m * model.nx)
+        theta_pad = np.vstack([ep.theta, ep.theta[:1]])
+        w.nbr_theta = theta_pad[idx].reshape(owners.size, m * theta_pad.shape[1]).copy()
+        w.own_x = np.zeros((owners.size, model.nx))
+        w.own_theta = ep.theta[owners]
+        names = [b.name for b in self.compiled.others_plan.barriers]
+        w.own_params = (
+            np.hstack([ep.barrier_params[k][owners] for k in names])
+            if names
+            else np.zeros((owners.size, 0))
         )
-        w.pair_params = {name: rows[ep.pair_owner] for name, rows in ep.barrier_params.items()}
-        w.pair_rows = [np.zeros((pairs, 1)), np.zeros((pairs, 1)), np.zeros((pairs, nu))]
-        w.pair_te, w.pair_to = ep.theta[ep.pair_owner], ep.theta[ep.pair_other]
-        w.own_u, w.own_sol = np.zeros((owners, nu)), np.zeros((owners, nu))
-        w.own_feasible = np.zeros((owners, 1))
-        w.own_g, w.own_b = np.zeros((owners, m * nu)), np.zeros((owners, m))
-        w.own_used = np.zeros((owners, m))
-        col = 0
-        for _ in self.compiled.others_plan.barriers:  # all pairwise (checked at compile)
-            w.own_used[:, col : col + n - 1] = 1.0
-            col += self.compiled.max_agents - 1
-        w.own_lo, w.own_hi = ep.u_lo[ep.owners], ep.u_hi[ep.owners]
+        w.own_used = (idx < n).astype(float)
+        w.own_lo, w.own_hi = ep.u_lo[owners], ep.u_hi[owners]
+        w.own_u, w.own_sol = np.zeros((owners.size, nu)), np.zeros((owners.size, nu))
+        w.own_feasible = np.zeros((owners.size, 1))
         return w
 
     def _draw_barrier_params(self, n: int, rng) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -320,37 +324,22 @@ class NavigationEnv(gym.Env):
         np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
 
     def _filter_others(self, u: np.ndarray) -> None:
-        """Reactive robots project their MPC input with their own CBF (fixed gamma): one exact
-        2-D projection per robot, all in one compiled call. Writes into u."""
-        ep, w, plan = self.ep, self.work, self.compiled.others_plan
-        if ep.owners.size == 0 or self._project is None:
+        """Reactive robots project their MPC input with their own CBF (fixed gamma): rows and
+        exact 2-D projection of every reactive robot in one compiled call. Writes into u."""
+        ep, w = self.ep, self.work
+        if ep.owners.size == 0 or self._others_filter is None:
             return
-        u_nom = w.u_nom
-        np.take(u_nom, ep.pair_owner, axis=0, out=w.pair_u)
-        np.take(ep.x, ep.pair_owner, axis=0, out=w.pair_xe)
-        np.take(ep.x, ep.pair_other, axis=0, out=w.pair_xo)
-        k, n_own, nu = ep.n - 1, ep.owners.size, self.model.nu
-        g3 = w.own_g.reshape(n_own, -1, nu)
-        col = 0
-        for b in plan.barriers:
-            h, h_next, grad = b.rows_batch(
-                w.pair_xe,
-                w.pair_u,
-                w.pair_xo,
-                w.pair_params[b.name],
-                w.pair_te,
-                w.pair_to,
-                out=w.pair_rows,
-            )
-            rhs = (1 - plan.gamma) * h - h_next + (grad * w.pair_u).sum(axis=1)
-            g3[:, col : col + k] = grad.reshape(n_own, k, nu)
-            w.own_b[:, col : col + k] = rhs.reshape(n_own, k)
-            col += self.compiled.max_agents - 1
-        np.take(u_nom, ep.owners, axis=0, out=w.own_u)
-        self._project.batch(
+        w.x_pad[: ep.n] = ep.x
+        np.take(w.x_pad, w.nbr_idx, axis=0, out=w.nbr_x)
+        np.take(w.u_nom, ep.owners, axis=0, out=w.own_u)
+        np.take(ep.x, ep.owners, axis=0, out=w.own_x)
+        self._others_filter.batch(
+            w.own_x,
             w.own_u,
-            w.own_g,
-            w.own_b,
+            w.nbr_x_flat,
+            w.own_theta,
+            w.nbr_theta,
+            w.own_params,
             w.own_used,
             w.own_lo,
             w.own_hi,
@@ -433,25 +422,25 @@ class _Workspace:
     mpc_views: dict = field(default_factory=dict)
     ego_params: dict = field(default_factory=dict)
     ego_row_views: list = field(default_factory=list)
-    h: np.ndarray = None
-    h_next: np.ndarray = None
-    grad: np.ndarray = None
-    active: np.ndarray = None
-    pair_u: np.ndarray = None
-    pair_xe: np.ndarray = None
-    pair_xo: np.ndarray = None
-    pair_params: dict = field(default_factory=dict)
-    pair_rows: list = field(default_factory=list)
-    pair_te: np.ndarray = None
-    pair_to: np.ndarray = None
-    own_u: np.ndarray = None
-    own_sol: np.ndarray = None
-    own_feasible: np.ndarray = None
-    own_g: np.ndarray = None
-    own_b: np.ndarray = None
-    own_used: np.ndarray = None
-    own_lo: np.ndarray = None
-    own_hi: np.ndarray = None
+    h: np.ndarray | None = None
+    h_next: np.ndarray | None = None
+    grad: np.ndarray | None = None
+    active: np.ndarray | None = None
+    # the reactive robots' filters
+    nbr_idx: np.ndarray | None = None
+    x_pad: np.ndarray | None = None
+    nbr_x: np.ndarray | None = None
+    nbr_x_flat: np.ndarray | None = None
+    nbr_theta: np.ndarray | None = None
+    own_x: np.ndarray | None = None
+    own_theta: np.ndarray | None = None
+    own_params: np.ndarray | None = None
+    own_used: np.ndarray | None = None
+    own_lo: np.ndarray | None = None
+    own_hi: np.ndarray | None = None
+    own_u: np.ndarray | None = None
+    own_sol: np.ndarray | None = None
+    own_feasible: np.ndarray | None = None
 
 
 class _StepStats:

@@ -104,8 +104,9 @@ class SafetyFilter:
         self._csc_to_triplet = a.data.astype(int) - 1
         self._triplet_values = np.ones(len(rows))
         a.data = np.ones_like(a.data)
-        self._lower = np.concatenate([np.full(nr, -np.inf), np.full(nz, -np.inf)])
-        self._upper = np.full(self.n_con, np.inf)
+        # Bounds are kept within osqp's infinity, so they go to osqp without clamping.
+        self._lower = np.full(nr + nz, -OSQP_INFTY)
+        self._upper = np.full(self.n_con, OSQP_INFTY)
         self._lower[nr + nu + ng :] = 0.0  # slacks (the OD-CBF d bounds are set per solve)
         q = np.concatenate([np.zeros(nu + ng), np.full(nr, self.slack_penalty)])
         self._q = q
@@ -166,7 +167,8 @@ class SafetyFilter:
     def set_input_bounds(self, u_lo: np.ndarray, u_hi: np.ndarray) -> None:
         """Input bounds may differ per episode (sampled params); set them at reset."""
         s = slice(self.nr, self.nr + self.nu)
-        self._lower[s], self._upper[s] = u_lo, u_hi
+        self._lower[s] = np.maximum(u_lo, -OSQP_INFTY)
+        self._upper[s] = np.minimum(u_hi, OSQP_INFTY)
         self._u_lo, self._u_hi = self._lower[s].copy(), self._upper[s].copy()
         self.solver.update(l=self._lower, u=self._upper)
 
@@ -208,7 +210,7 @@ class SafetyFilter:
         block[:, :nu] = grad * inv[:, None]
         lower = self._lower
         rhs = (1.0 - gamma[self.row_group]) * h_s - offset
-        lower[:nr] = np.where(active, rhs, -np.inf)
+        lower[:nr] = np.where(active, rhs, -OSQP_INFTY)
         upper = self._upper
         if ng:  # d = sigma (g - g_nom) within sigma ([g_lo, g_hi] - g_nom)
             block[:, nu] = h_s / self.sigma
@@ -287,7 +289,7 @@ class SafetyFilter:
             res = self.solver.solve(raise_error=False)
             solve_us = (time.perf_counter() - t0) * 1e6
             return res.x, res.info.status_val, res.info.status, int(res.info.iter), solve_us
-        core.update_data_vec(q=q, l=np.maximum(lower, -OSQP_INFTY), u=np.minimum(upper, OSQP_INFTY))
+        core.update_data_vec(q=q, l=lower, u=upper)
         core.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
         t0 = time.perf_counter()
         core.solve()

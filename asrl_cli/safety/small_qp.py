@@ -27,15 +27,62 @@ def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
 
     G is given flat and row by row (row i is G[i*n_inputs:(i+1)*n_inputs]), used is 1/0 per row.
     """
-    if n_inputs not in (1, 2):
-        raise ValueError(f"exact projection handles 1 or 2 inputs, got {n_inputs}")
     u0 = ca.SX.sym("u0", n_inputs)
     g_in = ca.SX.sym("G", n_rows * n_inputs)
     b_in = ca.SX.sym("b", n_rows)
     used_in = ca.SX.sym("used", n_rows)
     lo, hi = ca.SX.sym("lo", n_inputs), ca.SX.sym("hi", n_inputs)
+    u, feasible = projection(u0, ca.reshape(g_in, n_inputs, n_rows).T, b_in, used_in, lo, hi)
+    return ca.Function(
+        "project",
+        [u0, g_in, b_in, used_in, lo, hi],
+        [u, feasible],
+        ["u0", "G", "b", "used", "lo", "hi"],
+        ["u", "feasible"],
+    )
+
+
+def build_others_filter(barriers, model, n_neighbours: int, gamma: float) -> ca.Function:
+    """One robot's whole CBF filter as one function: its barrier rows against every neighbour
+    slot (pairwise barriers, fixed gamma) and their exact projection.
+
+    (x, u_nom, X_others, theta, Theta_others, params, used, lo, hi) -> (u, feasible), with
+    X_others / Theta_others the neighbours' states / params row by row (n_neighbours of each,
+    unused slots padded with any finite state and used = 0) and params the robot's barrier
+    params, concatenated over `barriers`."""
+    nx, nu, npar = model.nx, model.nu, len(model.param_names)
+    x, u_nom = ca.SX.sym("x", nx), ca.SX.sym("u_nom", nu)
+    xo = ca.SX.sym("X_others", n_neighbours * nx)
+    theta, to = ca.SX.sym("theta", npar), ca.SX.sym("Theta_others", n_neighbours * npar)
+    sizes = [len(b.param_names) for b in barriers]
+    params = ca.SX.sym("params", sum(sizes))
+    used_in = ca.SX.sym("used", n_neighbours)
+    lo, hi = ca.SX.sym("lo", nu), ca.SX.sym("hi", nu)
+    rows, rhs, used = [], [], []
+    start = 0
+    for b, size in zip(barriers, sizes, strict=True):
+        pb = params[start : start + size]
+        start += size
+        for j in range(n_neighbours):
+            h, h_next, grad = b.row_fn(
+                x, u_nom, xo[j * nx : (j + 1) * nx], pb, theta, to[j * npar : (j + 1) * npar]
+            )
+            rows.append(grad.T)
+            rhs.append((1 - gamma) * h - h_next + ca.dot(grad, u_nom))
+            used.append(used_in[j])
+    u, feasible = projection(u_nom, ca.vertcat(*rows), ca.vertcat(*rhs), ca.vertcat(*used), lo, hi)
+    return ca.Function(
+        "others_filter", [x, u_nom, xo, theta, to, params, used_in, lo, hi], [u, feasible]
+    )
+
+
+def projection(u0, g_rows, b_in, used_in, lo, hi) -> tuple[ca.SX, ca.SX]:
+    """The enumeration graph: G u >= b where used, lo <= u <= hi; returns (u, feasible)."""
+    n_inputs = u0.shape[0]
+    if n_inputs not in (1, 2):
+        raise ValueError(f"exact projection handles 1 or 2 inputs, got {n_inputs}")
     eye = ca.SX.eye(n_inputs)
-    rows = ca.vertcat(ca.reshape(g_in, n_inputs, n_rows).T, eye, -eye)
+    rows = ca.vertcat(g_rows, eye, -eye)
     rhs = ca.vertcat(b_in, lo, -hi)
     used = ca.vertcat(used_in, ca.SX.ones(2 * n_inputs))
     m = rows.shape[0]
@@ -79,11 +126,4 @@ def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
         fb_u = ca.if_else(less, clipped, fb_u)
         fb_score = ca.if_else(less, worst, fb_score)
     any_feasible = best_score < BIG
-    u = ca.if_else(any_feasible, best_u, fb_u)
-    return ca.Function(
-        "project",
-        [u0, g_in, b_in, used_in, lo, hi],
-        [u, any_feasible],
-        ["u0", "G", "b", "used", "lo", "hi"],
-        ["u", "feasible"],
-    )
+    return ca.if_else(any_feasible, best_u, fb_u), any_feasible

@@ -1,0 +1,368 @@
+"""Cells: the unit of work of `asrl grid` and `asrl sweep`, and a resumable pool that runs them.
+
+A cell is one scenario setting (name or path plus `--set` overrides), one controller (S-CBF with
+a fixed gamma, OD-CBF with a nominal gamma, or a trained policy), an optional racing nominal,
+and a number of episodes whose seeds come from the cell seed (`episode_seeds`). A cell's result
+depends on nothing else, so it is the same whichever worker runs it and in whichever order.
+
+Results live in `OUT/cells/<cell_id>/episodes.csv` and `summary.json`. The id hashes the cell's
+content - the merged scenario text after every override (its sha256), the controller, the
+policy file's bytes, the episode count and seed - not the spelling of the scenario path, so
+`navigation` and `scenarios/navigation.yaml` share results. A cell directory appears complete or
+not at all (written aside, then renamed), and complete cells are never run again: an interrupted
+grid reruns only its missing cells.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import queue as queue_mod
+import shutil
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rich.progress import Progress
+
+from asrl_cli.evaluation.runner import EpisodeRecord, episode_seeds, summarize, write_results
+
+CONTROLLER_KINDS = ("fixed", "od_cbf", "policy")
+START_METHOD = "spawn"  # see run_cells: no fork of a process holding torch/casadi state
+ID_LENGTH = 12
+
+
+@dataclass
+class Cell:
+    """One scenario setting x one controller x `episodes` seeded episodes.
+
+    :param scenario: scenario file or shipped name.
+    :param controller: `{"kind": "fixed" | "od_cbf", "gamma": g}` or
+        `{"kind": "policy", "path": "policy.pt"}`.
+    :param episodes: number of episodes.
+    :param seed: cell seed; episode i runs with `episode_seeds(seed, episodes)[i]`.
+    :param overrides: `--set KEY=VALUE` overrides of the scenario.
+    :param nominal: racing: the ego's built-in low level (`agents.ego.nominal.kind`).
+    """
+
+    scenario: str
+    controller: dict[str, Any]
+    episodes: int
+    seed: int = 0
+    overrides: list[str] = field(default_factory=list)
+    nominal: str | None = None
+
+    def __post_init__(self) -> None:
+        kind = self.controller.get("kind")
+        if kind not in CONTROLLER_KINDS:
+            raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
+        if kind == "policy":
+            if "path" not in self.controller:
+                raise ValueError("a policy controller needs a 'path'")
+        elif not 0 < float(self.controller.get("gamma", -1)) <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.controller.get('gamma')!r}")
+        if self.episodes < 1:
+            raise ValueError(f"a cell needs at least one episode, got {self.episodes}")
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def controller_overrides(controller: dict[str, Any]) -> list[str]:
+    """The class-K overrides of a fixed-gamma (S-CBF) or OD-CBF controller; none for a policy."""
+    kind = controller["kind"]
+    if kind == "fixed":
+        return ["safety.class_k.gamma=fixed", f"safety.class_k.value={controller['gamma']!r}"]
+    if kind == "od_cbf":
+        return [
+            "safety.class_k.gamma=optimal_decay",
+            f"safety.class_k.value={controller['gamma']!r}",
+        ]
+    return []
+
+
+def cell_overrides(cell: Cell) -> list[str]:
+    """Every override the cell's scenario is loaded with, in the order they apply."""
+    extra = [f"agents.ego.nominal.kind={cell.nominal}"] if cell.nominal else []
+    return [*cell.overrides, *controller_overrides(cell.controller), *extra]
+
+
+def controller_label(controller: dict[str, Any]) -> str:
+    kind = controller["kind"]
+    if kind == "fixed":
+        return f"S-CBF gamma={controller['gamma']:g}"
+    if kind == "od_cbf":
+        return f"OD-CBF gamma={controller['gamma']:g}"
+    return f"policy {controller['path']}"
+
+
+def file_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def scenario_sha256(cell: Cell) -> str:
+    """sha256 of the merged scenario text after all overrides: what
+    `compile_file(...).loaded.sha256` reports, without compiling. Raises ScenarioError."""
+    from asrl_cli.scenario.registry import load_scenario
+
+    return load_scenario(cell.scenario, cell_overrides(cell)).sha256
+
+
+def cell_id(cell: Cell) -> str:
+    """A short stable hash of what determines the cell's results (see the module docstring)."""
+    controller = dict(cell.controller)
+    if controller["kind"] == "policy":
+        path = Path(controller.pop("path"))
+        if not path.is_file():
+            raise FileNotFoundError(f"no policy file {path}")
+        controller["sha256"] = file_sha256(path)
+    payload = {
+        "scenario_sha256": scenario_sha256(cell),
+        "overrides": list(cell.overrides),
+        "nominal": cell.nominal,
+        "controller": controller,
+        "episodes": cell.episodes,
+        "seed": cell.seed,
+    }
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:ID_LENGTH]
+
+
+# ------------------------------------------------------------------------------ one cell
+
+
+def run_cell(
+    cell: Cell, on_episode: Callable[[EpisodeRecord], None] | None = None
+) -> tuple[list[EpisodeRecord], dict]:
+    """Run the cell's episodes in this process: (per-episode records, summary)."""
+    from asrl_cli.envs.factory import compile_file, env_from_compiled
+    from asrl_cli.evaluation.runner import BuiltinController, PolicyController, run_episodes
+
+    compiled = compile_file(cell.scenario, cell_overrides(cell))
+    env = env_from_compiled(compiled)
+    threads = None
+    if cell.controller["kind"] == "policy":
+        import torch
+
+        from asrl_cli.rl import LoadedPolicy
+
+        policy = LoadedPolicy.load(cell.controller["path"])
+        env = policy.wrap_env(env)
+        policy.check_spaces(env.observation_space, env.action_space)
+        controller = PolicyController(policy, deterministic=True)
+        # One thread: the same arithmetic in every worker, and no oversubscription of cores.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+    else:
+        controller = BuiltinController(env)
+    try:
+        records = run_episodes(
+            env, controller, episode_seeds(cell.seed, cell.episodes), on_episode=on_episode
+        )
+    finally:
+        if threads is not None:
+            torch.set_num_threads(threads)
+        env.close()
+    summary = summarize(
+        records,
+        seed=cell.seed,
+        scenario_sha256=compiled.loaded.sha256,
+        controller=controller_label(cell.controller),
+        domain_metrics=getattr(env.unwrapped, "summary_metrics", None),
+    )
+    return records, summary
+
+
+def cell_dir(out_dir: Path, cid: str) -> Path:
+    return Path(out_dir) / "cells" / cid
+
+
+def is_complete(directory: Path) -> bool:
+    return (directory / "episodes.csv").is_file() and (directory / "summary.json").is_file()
+
+
+def read_summary(directory: Path) -> dict:
+    return json.loads((directory / "summary.json").read_text())
+
+
+def execute_cell(
+    cell: Cell,
+    cid: str,
+    directory: Path,
+    on_episode: Callable[[EpisodeRecord], None] | None = None,
+) -> None:
+    """Run the cell and write its directory atomically: aside first, then renamed into place."""
+    records, summary = run_cell(cell, on_episode)
+    summary = {"cell_id": cid, **summary, "cell": cell.to_json()}
+    directory = Path(directory)
+    tmp = directory.parent / f".tmp-{directory.name}"
+    if tmp.exists():
+        shutil.rmtree(tmp)  # left by an interrupted run
+    write_results(tmp, records, summary)
+    if directory.exists():
+        shutil.rmtree(directory)  # incomplete: files deleted by hand or a foreign layout
+    os.replace(tmp, directory)
+
+
+# ------------------------------------------------------------------------------ the pool
+
+_episode_queue: Any = None  # the worker's end of the per-episode progress queue
+
+
+def _init_worker(episode_queue: Any) -> None:
+    global _episode_queue
+    _episode_queue = episode_queue
+
+
+def _tick(_record: EpisodeRecord) -> None:
+    if _episode_queue is not None:
+        _episode_queue.put(1)
+
+
+def _execute_in_worker(cell: Cell, cid: str, directory: str) -> None:
+    execute_cell(cell, cid, Path(directory), on_episode=_tick)
+
+
+@dataclass
+class CellResult:
+    """A cell with its id, its directory and its summary (read back from summary.json)."""
+
+    cell: Cell
+    cell_id: str
+    directory: Path
+    summary: dict
+    ran: bool  # False: complete from an earlier run, skipped
+
+
+class CellsFailed(RuntimeError):
+    """Some cells raised; the others are saved, so a rerun resumes with the failed ones."""
+
+    def __init__(self, failures: list[tuple[str, BaseException]]):
+        self.failures = failures
+        first_id, first = failures[0]
+        super().__init__(
+            f"{len(failures)} cell(s) failed; the first, {first_id}: "
+            f"{type(first).__name__}: {first}"
+        )
+
+
+def run_cells(
+    cells: Sequence[Cell],
+    workers: int = 1,
+    out_dir: Path = Path("."),
+    progress: Progress | None = None,
+    description: str = "cells",
+    start_method: str = START_METHOD,
+) -> list[CellResult]:
+    """Run every cell whose results are not in `out_dir/cells/` yet; results in input order.
+
+    :param cells: the cells (a cell listed twice runs once).
+    :param workers: processes; 1 runs the cells in this process.
+    :param out_dir: where `cells/<cell_id>/` directories go.
+    :param progress: a rich Progress to add a cells bar and an episodes bar to.
+    :param description: the cells bar's label.
+    :param start_method: "spawn" (default) or "forkserver": fresh interpreters, never a fork
+        of this process with its torch threads and loaded native libraries.
+    :raises CellsFailed: after the other cells finished, if some cells raised.
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    ids = [cell_id(c) for c in cells]  # loads every scenario: bad overrides fail here, early
+    unique: dict[str, Cell] = {}
+    for cid, cell in zip(ids, cells, strict=True):
+        unique.setdefault(cid, cell)
+    todo = {cid: c for cid, c in unique.items() if not is_complete(cell_dir(out_dir, cid))}
+    cells_task = episodes_task = None
+    if progress is not None:
+        cells_task = progress.add_task(
+            description, total=len(unique), completed=len(unique) - len(todo)
+        )
+        episodes_task = progress.add_task(
+            "  episodes", total=sum(c.episodes for c in todo.values())
+        )
+
+    def advance(task: Any, amount: int = 1) -> None:
+        if progress is not None and task is not None:
+            progress.advance(task, amount)
+
+    failures: list[tuple[str, BaseException]] = []
+    if workers == 1 or len(todo) <= 1:
+        for cid, cell in todo.items():
+            try:
+                execute_cell(
+                    cell, cid, cell_dir(out_dir, cid), lambda _: advance(episodes_task)
+                )
+            except Exception as exc:  # noqa: BLE001 - reported together below
+                failures.append((cid, exc))
+            advance(cells_task)
+    elif todo:
+        failures = _run_pool(todo, workers, out_dir, start_method, advance, cells_task, episodes_task)
+    if failures:
+        raise CellsFailed(failures)
+    return [
+        CellResult(
+            cell=cell,
+            cell_id=cid,
+            directory=cell_dir(out_dir, cid),
+            summary=read_summary(cell_dir(out_dir, cid)),
+            ran=cid in todo,
+        )
+        for cid, cell in zip(ids, cells, strict=True)
+    ]
+
+
+def _run_pool(
+    todo: dict[str, Cell],
+    workers: int,
+    out_dir: Path,
+    start_method: str,
+    advance: Callable[..., None],
+    cells_task: Any,
+    episodes_task: Any,
+) -> list[tuple[str, BaseException]]:
+    ctx = multiprocessing.get_context(start_method)
+    episode_queue = ctx.Queue()
+
+    def drain() -> None:
+        while True:
+            try:
+                advance(episodes_task, episode_queue.get_nowait())
+            except queue_mod.Empty:
+                return
+
+    failures: list[tuple[str, BaseException]] = []
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(episode_queue,),
+    )
+    try:
+        futures: dict[Future, str] = {
+            pool.submit(_execute_in_worker, cell, cid, str(cell_dir(out_dir, cid))): cid
+            for cid, cell in todo.items()
+        }
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            drain()
+            for future in done:
+                exc = future.exception()
+                if exc is not None:
+                    failures.append((futures[future], exc))
+                advance(cells_task)
+        drain()
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    episode_queue.close()
+    return failures
