@@ -301,7 +301,7 @@ def test_racing_opponent_barrier_stays_nonnegative_where_feasible():
             continue
         gamma = np.array([rng.uniform(0.05, 1.0)])
         for _ in range(30):
-            def rows_at(u, ego=ego, opp=opp):
+            def rows_at(u, ego=ego, opp=opp, tb=tb):
                 h, hn, g = b.rows_batch(ego, u, opp, tb, theta, theta)
                 return h, hn, g, np.ones(1, bool)
 
