@@ -21,6 +21,7 @@ import multiprocessing
 import os
 import queue as queue_mod
 import shutil
+import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
@@ -210,6 +211,7 @@ def execute_cell(
     if directory.exists():
         shutil.rmtree(directory)  # incomplete: files deleted by hand or a foreign layout
     os.replace(tmp, directory)
+    directory.with_suffix(".error.txt").unlink(missing_ok=True)
 
 
 # ------------------------------------------------------------------------------ the pool
@@ -227,8 +229,26 @@ def _tick(_record: EpisodeRecord) -> None:
         _episode_queue.put(1)
 
 
+class CellError(RuntimeError):
+    """A cell's failure as plain text (a worker's exceptions need not survive pickling)."""
+
+    def __init__(self, message: str, details: str = ""):
+        super().__init__(message, details)
+        self.message, self.details = message, details
+
+    def __str__(self) -> str:
+        return self.message
+
+    @classmethod
+    def wrap(cls, exc: BaseException) -> CellError:
+        return cls(f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
 def _execute_in_worker(cell: Cell, cid: str, directory: str) -> None:
-    execute_cell(cell, cid, Path(directory), on_episode=_tick)
+    try:
+        execute_cell(cell, cid, Path(directory), on_episode=_tick)
+    except Exception as exc:
+        raise CellError.wrap(exc) from None
 
 
 @dataclass
@@ -243,15 +263,21 @@ class CellResult:
 
 
 class CellsFailed(RuntimeError):
-    """Some cells raised; the others are saved, so a rerun resumes with the failed ones."""
+    """Some cells raised; the others are saved, so a rerun resumes with the failed ones.
+    Each failure's traceback is in `OUT/cells/<cell_id>.error.txt`."""
 
-    def __init__(self, failures: list[tuple[str, BaseException]]):
+    def __init__(self, failures: list[tuple[str, CellError]]):
         self.failures = failures
         first_id, first = failures[0]
-        super().__init__(
-            f"{len(failures)} cell(s) failed; the first, {first_id}: "
-            f"{type(first).__name__}: {first}"
-        )
+        super().__init__(f"{len(failures)} cell(s) failed; the first, {first_id}: {first}")
+
+
+def _record_failure(out_dir: Path, cid: str, exc: BaseException) -> tuple[str, CellError]:
+    error = exc if isinstance(exc, CellError) else CellError(f"{type(exc).__name__}: {exc}")
+    path = cell_dir(out_dir, cid).with_suffix(".error.txt")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"{error.message}\n\n{error.details}")
+    return cid, error
 
 
 def run_cells(
@@ -293,18 +319,20 @@ def run_cells(
         if progress is not None and task is not None:
             progress.advance(task, amount)
 
-    failures: list[tuple[str, BaseException]] = []
+    failures: list[tuple[str, CellError]] = []
     if workers == 1 or len(todo) <= 1:
         for cid, cell in todo.items():
             try:
                 execute_cell(
                     cell, cid, cell_dir(out_dir, cid), lambda _: advance(episodes_task)
                 )
-            except Exception as exc:  # noqa: BLE001 - reported together below
-                failures.append((cid, exc))
+            except Exception as exc:  # reported together below
+                failures.append(_record_failure(out_dir, cid, CellError.wrap(exc)))
             advance(cells_task)
     elif todo:
-        failures = _run_pool(todo, workers, out_dir, start_method, advance, cells_task, episodes_task)
+        failures = _run_pool(
+            todo, workers, out_dir, start_method, advance, cells_task, episodes_task
+        )
     if failures:
         raise CellsFailed(failures)
     return [
@@ -327,7 +355,7 @@ def _run_pool(
     advance: Callable[..., None],
     cells_task: Any,
     episodes_task: Any,
-) -> list[tuple[str, BaseException]]:
+) -> list[tuple[str, CellError]]:
     ctx = multiprocessing.get_context(start_method)
     episode_queue = ctx.Queue()
 
@@ -338,7 +366,7 @@ def _run_pool(
             except queue_mod.Empty:
                 return
 
-    failures: list[tuple[str, BaseException]] = []
+    failures: list[tuple[str, CellError]] = []
     pool = ProcessPoolExecutor(
         max_workers=min(workers, len(todo)),
         mp_context=ctx,
@@ -357,7 +385,7 @@ def _run_pool(
             for future in done:
                 exc = future.exception()
                 if exc is not None:
-                    failures.append((futures[future], exc))
+                    failures.append(_record_failure(out_dir, futures[future], exc))
                 advance(cells_task)
         drain()
     except BaseException:

@@ -1,0 +1,109 @@
+"""Rows and tables shared by grids, sweeps and reports: a cell summary as one flat CSV row, the
+headline metrics of a domain, and how each metric is named and printed."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from asrl_cli.evaluation.runner import _atomic_write
+
+SKIP_KEYS = ("cell", "cell_id", "controller", "scenario_sha256", "seed", "episodes")
+
+TITLES = {
+    "success_rate": "success rate",
+    "win_rate": "win rate",
+    "collision_rate": "collision rate",
+    "timeout_rate": "timeout rate",
+    "mean_length_steps": "episode length (steps)",
+    "mean_rank": "mean rank",
+    "mean_time_to_arrival_s": "time to arrival (s)",
+    "mean_return": "return",
+}
+DECIMALS = {"mean_length_steps": 1, "mean_rank": 2}
+
+
+def title(metric: str) -> str:
+    return TITLES.get(metric, metric.replace("_", " "))
+
+
+def fmt(metric: str, value: float | None) -> str:
+    """A metric's value as the tables print it (rates with 3 decimals, lengths with 1)."""
+    if value is None or not math.isfinite(value):
+        return "–"
+    return f"{value:.{DECIMALS.get(metric, 3)}f}"
+
+
+def is_racing(keys: Iterable[str]) -> bool:
+    return "win_rate" in set(keys)
+
+
+def headline_metrics(keys: Iterable[str], *, rank: bool = False) -> list[str]:
+    """success (navigation) or win (racing) rate, collision rate, episode length; with
+    `rank`, racing's mean rank in place of the length."""
+    keys = set(keys)
+    if is_racing(keys):
+        return ["win_rate", "collision_rate", "mean_rank" if rank else "mean_length_steps"]
+    return ["success_rate", "collision_rate", "mean_length_steps"]
+
+
+def summary_row(summary: dict) -> dict[str, Any]:
+    """Every scalar metric of a summary.json; an interval `k_ci95` becomes `k_ci95_lo/_hi`."""
+    row: dict[str, Any] = {}
+    for key, value in summary.items():
+        if key in SKIP_KEYS:
+            continue
+        if key.endswith("_ci95"):
+            row[f"{key}_lo"], row[f"{key}_hi"] = float(value[0]), float(value[1])
+        elif isinstance(value, bool | int | float):
+            row[key] = value
+    return row
+
+
+def _cell_text(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
+    """Rows with the union of their keys (first-seen order) as columns, written atomically."""
+    columns: dict[str, None] = {}
+    for row in rows:
+        columns.update(dict.fromkeys(row))
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell_text(row.get(c)) for c in columns])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path, buf.getvalue())
+    return path
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """Rows of a CSV written by write_csv, with numbers parsed back to float."""
+    with open(path) as fh:
+        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _parse(text: str) -> Any:
+    if text == "":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    """Lines of a markdown table; columns after the first are right-aligned."""
+    lines = ["| " + " | ".join(header) + " |", "|---" + "|---:" * (len(header) - 1) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
