@@ -442,8 +442,13 @@ class RacingEnv(gym.Env):
             if self._ey is not None
             else self.track.to_frenet(poses[:, :2], s_hint=s)[1]
         )
-        reach = 0.5 * np.hypot(world.car_length_m, world.car_width_m)
-        near = (ey + reach >= self._t_wl[i] - 0.05) | (-ey + reach >= self._t_wr[i] - 0.05)
+        # Lateral half-extent of each footprint across the track (exact for a straight track;
+        # the 0.1 m slack covers curvature over a car length and the ey drift).
+        epsi = poses[:, 2] - self._t_heading[i]
+        reach = 0.5 * (
+            world.car_length_m * np.abs(np.sin(epsi)) + world.car_width_m * np.abs(np.cos(epsi))
+        )
+        near = (ey + reach >= self._t_wl[i] - 0.1) | (-ey + reach >= self._t_wr[i] - 0.1)
         if near.any():
             idx = np.flatnonzero(near)
             clear = boundary_clearance(
