@@ -487,6 +487,227 @@ def bench(
     console.print(t)
 
 
+VaryOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--vary",
+        help="Vary a scenario key: KEY=V1,V2,... or a range KEY=A..B (integers) or "
+        "KEY=A..B:STEP. Repeatable: the values are crossed.",
+    ),
+]
+WorkersOption = Annotated[
+    int,
+    typer.Option(min=1, help="Worker processes (1: this process); results do not depend on it."),
+]
+CellsOutOption = Annotated[
+    Path, typer.Option(help="Output directory; running the same command again resumes it.")
+]
+
+
+def _command_text(name: str, *parts: tuple[str, object]) -> str:
+    """The command line that reproduces a grid or sweep, for its markdown page."""
+    import shlex
+
+    words = ["asrl", name]
+    for flag, value in parts:
+        values = value if isinstance(value, list | tuple) else [value]
+        for v in values:
+            if v is None or v is False:
+                continue
+            words += [flag] if flag.startswith("-") else []
+            words += [] if v is True else [str(v)]
+    return shlex.join(words)
+
+
+def _run_cells_with_progress(run, out: Path):
+    """Run cells under a progress bar; failed cells are a message and exit code 1."""
+    import time
+
+    from asrl_cli.evaluation.cells import CellsFailed
+
+    start = time.perf_counter()
+    try:
+        with _progress() as progress:
+            results = run(progress)
+    except CellsFailed as exc:
+        report(
+            f"error: {exc}\n(tracebacks in {out / 'cells'}/<cell_id>.error.txt; the finished "
+            "cells are kept: run the same command again to retry the others)"
+        )
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        report(f"interrupted: the finished cells are kept in {out / 'cells'}; run again to resume")
+        raise typer.Exit(130) from None
+    ran = sum(r.ran for r in results)
+    unique = len({r.cell_id for r in results})
+    console.print(
+        f"{unique} cells: {ran} run, {unique - ran} reused from {out / 'cells'} "
+        f"({time.perf_counter() - start:.1f} s)"
+    )
+    return results
+
+
+@app.command()
+@user_errors
+def grid(
+    scenario: Annotated[str, typer.Argument(help="Scenario file or shipped name.")],
+    out: CellsOutOption,
+    gammas: Annotated[int, typer.Option(min=1, help="Gammas per fixed-gamma family.")] = 10,
+    gamma_range: Annotated[
+        str | None,
+        typer.Option("--range", help="LOW,HIGH of the gammas (default: the scenario's range)."),
+    ] = None,
+    vary: VaryOption = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per cell.")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of every cell (the same episodes).")] = 0,
+    policy: PolicyOption = None,
+    nominal: NominalOption = None,
+    workers: WorkersOption = 1,
+    set_: SetOption = None,
+) -> None:
+    """The gamma ablation: S-CBF and OD-CBF at evenly spaced gammas, per --vary setting, next
+    to the adaptive policy; OUT/results.csv, summary.md, ablation.png."""
+    from asrl_cli.evaluation import grid as grid_lib
+    from asrl_cli.evaluation.vary import parse_varies
+
+    varies = parse_varies(vary)
+    overrides = list(set_ or [])
+    span = grid_lib.parse_range(gamma_range) if gamma_range else None
+    values = grid_lib.gamma_values(scenario, gammas, span, overrides)
+    entries = grid_lib.build_grid(
+        scenario, values, varies, episodes, seed, policy, nominal, overrides
+    )
+    results = _run_cells_with_progress(
+        lambda progress: grid_lib.run_grid(entries, out, workers, progress), out
+    )
+    command = _command_text(
+        "grid",
+        ("", scenario),
+        ("--gammas", gammas),
+        ("--range", gamma_range),
+        ("--vary", list(vary or [])),
+        ("--episodes", episodes),
+        ("--seed", seed),
+        ("--policy", policy),
+        ("--nominal", nominal),
+        ("--set", overrides),
+        ("--out", out),
+    )
+    meta = {
+        "scenario": scenario,
+        "gammas": values,
+        "vary": [v.key for v in varies],
+        "episodes": episodes,
+        "seed": seed,
+        "policy": str(policy) if policy else None,
+        "nominal": nominal,
+        "overrides": overrides,
+        "command": command,
+    }
+    rows = grid_lib.result_rows(entries, results)
+    paths = grid_lib.write_outputs(out, rows, meta)
+    metrics = grid_lib.grid_metrics(rows)
+    from asrl_cli.evaluation.tables import title
+
+    for setting, lines in grid_lib.summary_tables(rows, metrics).items():
+        t = Table(title=f"{scenario}: {setting}")
+        t.add_column("method")
+        for m in metrics:
+            t.add_column(title(m), justify="right")
+        for line in lines:
+            t.add_row(*line)
+        console.print(t)
+    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
+
+
+@app.command()
+@user_errors
+def sweep(
+    policy: Annotated[Path, typer.Option(help="The trained policy (.pt).")],
+    scenario: Annotated[str, typer.Option(help="Scenario file or shipped name.")],
+    vary: Annotated[
+        str, typer.Option(help="The swept key: KEY=V1,V2,... or KEY=A..B or KEY=A..B:STEP.")
+    ],
+    out: CellsOutOption,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per cell.")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of every cell (the same episodes).")] = 0,
+    gamma: Annotated[
+        list[float] | None,
+        typer.Option("--gamma", help="Also a fixed-gamma S-CBF baseline (repeatable)."),
+    ] = None,
+    nominal: NominalOption = None,
+    workers: WorkersOption = 1,
+    set_: SetOption = None,
+) -> None:
+    """Generalisation: the policy (and fixed-gamma baselines) over the values of one scenario
+    key; OUT/sweep.csv, sweep.md, generalization.png."""
+    from asrl_cli.evaluation import sweep as sweep_lib
+    from asrl_cli.evaluation.tables import fmt, headline_metrics, title
+    from asrl_cli.evaluation.vary import parse_vary
+
+    varied = parse_vary(vary)
+    gammas = list(gamma or [])
+    for g in gammas:
+        if not 0 < g <= 1:
+            raise ValueError(f"--gamma {g}: a fixed gamma must be in (0, 1]")
+    overrides = list(set_ or [])
+    entries = sweep_lib.build_sweep(
+        policy, scenario, varied, episodes, seed, gammas, nominal, overrides
+    )
+    results = _run_cells_with_progress(
+        lambda progress: sweep_lib.run_sweep(entries, out, workers, progress), out
+    )
+    command = _command_text(
+        "sweep",
+        ("--policy", policy),
+        ("--scenario", scenario),
+        ("--vary", vary),
+        ("--episodes", episodes),
+        ("--seed", seed),
+        ("--gamma", gammas),
+        ("--nominal", nominal),
+        ("--set", overrides),
+        ("--out", out),
+    )
+    meta = {
+        "scenario": scenario,
+        "key": varied.key,
+        "values": list(varied.values),
+        "episodes": episodes,
+        "seed": seed,
+        "policy": str(policy),
+        "gammas": gammas,
+        "nominal": nominal,
+        "overrides": overrides,
+        "command": command,
+    }
+    rows = sweep_lib.result_rows(entries, results, varied.key)
+    paths = sweep_lib.write_outputs(out, rows, meta, policy)
+    metrics = headline_metrics(rows[0], rank=True)
+    t = Table(title=f"sweep {varied.key} on {scenario}")
+    for col in (varied.key, "controller", *(title(m) for m in metrics)):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(r["value"], r["controller"], *(fmt(m, r.get(m)) for m in metrics))
+    console.print(t)
+    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
+
+
+@app.command(name="report")
+@user_errors
+def report_cmd(
+    dirs: Annotated[
+        list[Path], typer.Argument(help="Grid, sweep, eval or training run directories.")
+    ],
+    out: Annotated[Path, typer.Option(help="Report directory.")] = Path("report"),
+) -> None:
+    """One markdown report (OUT/index.md) with the tables and figures of grids and sweeps and
+    the learning curves of training runs."""
+    from asrl_cli.evaluation.report import build_report
+
+    console.print(f"wrote {build_report(dirs, out)}")
+
+
 def main() -> None:
     app()
 

@@ -21,6 +21,7 @@ import multiprocessing
 import os
 import queue as queue_mod
 import shutil
+import signal
 import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -86,10 +87,15 @@ def controller_overrides(controller: dict[str, Any]) -> list[str]:
     return []
 
 
+def setting_overrides(cell: Cell) -> list[str]:
+    """The scenario setting's overrides: the cell's own, then the racing nominal."""
+    extra = [f"agents.ego.nominal.kind={cell.nominal}"] if cell.nominal else []
+    return [*cell.overrides, *extra]
+
+
 def cell_overrides(cell: Cell) -> list[str]:
     """Every override the cell's scenario is loaded with, in the order they apply."""
-    extra = [f"agents.ego.nominal.kind={cell.nominal}"] if cell.nominal else []
-    return [*cell.overrides, *controller_overrides(cell.controller), *extra]
+    return [*setting_overrides(cell), *controller_overrides(cell.controller)]
 
 
 def controller_label(controller: dict[str, Any]) -> str:
@@ -109,24 +115,36 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def scenario_sha256(cell: Cell) -> str:
-    """sha256 of the merged scenario text after all overrides: what
+def scenario_sha256(scenario: str, overrides: Sequence[str] = ()) -> str:
+    """sha256 of the merged scenario text after the overrides: what
     `compile_file(...).loaded.sha256` reports, without compiling. Raises ScenarioError."""
     from asrl_cli.scenario.registry import load_scenario
 
-    return load_scenario(cell.scenario, cell_overrides(cell)).sha256
+    return load_scenario(scenario, overrides).sha256
 
 
-def cell_id(cell: Cell) -> str:
-    """A short stable hash of what determines the cell's results (see the module docstring)."""
+def cell_id(cell: Cell, _memo: dict[tuple, str] | None = None) -> str:
+    """A short stable hash of what determines the cell's results (see the module docstring).
+
+    :param _memo: shared by `cell_ids` so a grid loads each scenario and hashes each policy once.
+    """
+    memo = {} if _memo is None else _memo
     controller = dict(cell.controller)
     if controller["kind"] == "policy":
         path = Path(controller.pop("path"))
         if not path.is_file():
             raise FileNotFoundError(f"no policy file {path}")
-        controller["sha256"] = file_sha256(path)
+        key = ("policy", str(path))
+        if key not in memo:
+            memo[key] = file_sha256(path)
+        controller["sha256"] = memo[key]
+    # The setting's text (the controller is hashed on its own): one load per grid setting.
+    setting = setting_overrides(cell)
+    key = ("scenario", cell.scenario, *setting)
+    if key not in memo:
+        memo[key] = scenario_sha256(cell.scenario, setting)
     payload = {
-        "scenario_sha256": scenario_sha256(cell),
+        "scenario_sha256": memo[key],
         "overrides": list(cell.overrides),
         "nominal": cell.nominal,
         "controller": controller,
@@ -135,6 +153,11 @@ def cell_id(cell: Cell) -> str:
     }
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:ID_LENGTH]
+
+
+def cell_ids(cells: Sequence[Cell]) -> list[str]:
+    memo: dict[tuple, str] = {}
+    return [cell_id(c, memo) for c in cells]
 
 
 # ------------------------------------------------------------------------------ one cell
@@ -222,6 +245,9 @@ _episode_queue: Any = None  # the worker's end of the per-episode progress queue
 def _init_worker(episode_queue: Any) -> None:
     global _episode_queue
     _episode_queue = episode_queue
+    # Ctrl-C is the parent's to handle: it stops the workers (see _stop), so a worker never
+    # half-handles an interrupt and then takes the next cell from the queue.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _tick(_record: EpisodeRecord) -> None:
@@ -301,7 +327,7 @@ def run_cells(
     """
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
-    ids = [cell_id(c) for c in cells]  # loads every scenario: bad overrides fail here, early
+    ids = cell_ids(cells)  # loads every scenario: bad overrides fail here, early
     unique: dict[str, Cell] = {}
     for cid, cell in zip(ids, cells, strict=True):
         unique.setdefault(cid, cell)
@@ -323,9 +349,7 @@ def run_cells(
     if workers == 1 or len(todo) <= 1:
         for cid, cell in todo.items():
             try:
-                execute_cell(
-                    cell, cid, cell_dir(out_dir, cid), lambda _: advance(episodes_task)
-                )
+                execute_cell(cell, cid, cell_dir(out_dir, cid), lambda _: advance(episodes_task))
             except Exception as exc:  # reported together below
                 failures.append(_record_failure(out_dir, cid, CellError.wrap(exc)))
             advance(cells_task)
@@ -388,9 +412,24 @@ def _run_pool(
                     failures.append(_record_failure(out_dir, futures[future], exc))
                 advance(cells_task)
         drain()
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+    except BaseException:  # Ctrl-C above all: stop now, keep the finished cells
+        _stop(pool)
         raise
     pool.shutdown(wait=True)
     episode_queue.close()
     return failures
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queued cells and end the running ones at once (their directories are
+    written aside, so an unfinished cell leaves nothing that counts as complete)."""
+    if hasattr(pool, "terminate_workers"):  # Python >= 3.14
+        pool.terminate_workers()
+        return
+    # Before 3.14 there is no public way; shutdown() forgets the processes, so take them first.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(timeout=5)

@@ -10,6 +10,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from asrl_cli.evaluation.runner import _atomic_write
 
 SKIP_KEYS = ("cell", "cell_id", "controller", "scenario_sha256", "seed", "episodes")
@@ -35,7 +37,8 @@ def fmt(metric: str, value: float | None) -> str:
     """A metric's value as the tables print it (rates with 3 decimals, lengths with 1)."""
     if value is None or not math.isfinite(value):
         return "–"
-    return f"{value:.{DECIMALS.get(metric, 3)}f}"
+    decimals = DECIMALS.get(metric, 3)
+    return f"{0.0 if round(value, decimals) == 0 else value:.{decimals}f}"  # never "-0.000"
 
 
 def is_racing(keys: Iterable[str]) -> bool:
@@ -107,3 +110,21 @@ def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list
     lines = ["| " + " | ".join(header) + " |", "|---" + "|---:" * (len(header) - 1) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return lines
+
+
+def ordered(rows: Iterable[dict], key: str) -> list[Any]:
+    """The distinct values of `key` in first-seen order."""
+    return list(dict.fromkeys(r[key] for r in rows))
+
+
+def _values(rows: list[dict], metric: str) -> np.ndarray:
+    return np.array([np.nan if r.get(metric) is None else float(r[metric]) for r in rows])
+
+
+def family_stats(rows: list[dict], metric: str) -> tuple[float, float, float]:
+    """(mean, min, max) over a family's gammas, ignoring undefined values."""
+    v = _values(rows, metric)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return (float("nan"),) * 3
+    return float(v.mean()), float(v.min()), float(v.max())

@@ -1,0 +1,184 @@
+"""Generalisation sweeps: a trained policy (and optionally fixed-gamma S-CBF baselines) over the
+values of one scenario parameter, every cell on the same episode seeds.
+
+Outputs in OUT: `sweep.csv` (one row per cell: key, value, controller, every summary metric
+with its 95 % interval), `sweep.md` (per metric: mean [95 % CI] per value and controller) and
+`generalization.png` (metric against value with confidence bands and the training range).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.progress import Progress
+
+from asrl_cli.evaluation.cells import Cell, CellResult, run_cells
+from asrl_cli.evaluation.figures import TrainingRange, generalization_figure
+from asrl_cli.evaluation.tables import (
+    fmt,
+    headline_metrics,
+    markdown_table,
+    ordered,
+    summary_row,
+    title,
+    write_csv,
+)
+from asrl_cli.evaluation.vary import Vary, as_number
+
+ADAPTIVE = "adaptive"
+
+
+@dataclass
+class SweepEntry:
+    """A sweep cell with its varied value and its controller's label."""
+
+    value: str
+    label: str  # "adaptive" or "S-CBF γ=0.5"
+    gamma: float | None
+    cell: Cell
+
+
+def build_sweep(
+    policy: Path,
+    scenario: str,
+    vary: Vary,
+    episodes: int,
+    seed: int = 0,
+    gammas: list[float] | None = None,
+    nominal: str | None = None,
+    overrides: list[str] | None = None,
+) -> list[SweepEntry]:
+    """The policy, then each fixed gamma, at every value of the varied key."""
+    controllers: list[tuple[str, float | None, dict[str, Any]]] = [
+        (ADAPTIVE, None, {"kind": "policy", "path": str(policy)})
+    ]
+    controllers += [(f"S-CBF γ={g:g}", g, {"kind": "fixed", "gamma": g}) for g in gammas or []]
+    entries = []
+    for value in vary.values:
+        cell_overrides = [*(overrides or []), f"{vary.key}={value}"]
+        for label, gamma, controller in controllers:
+            cell = Cell(scenario, controller, episodes, seed, list(cell_overrides), nominal)
+            entries.append(SweepEntry(value, label, gamma, cell))
+    return entries
+
+
+def run_sweep(
+    entries: list[SweepEntry], out: Path, workers: int = 1, progress: Progress | None = None
+) -> list[CellResult]:
+    return run_cells([e.cell for e in entries], workers, out, progress, description="sweep cells")
+
+
+def result_rows(
+    entries: list[SweepEntry], results: list[CellResult], key: str
+) -> list[dict[str, Any]]:
+    rows = []
+    for entry, result in zip(entries, results, strict=True):
+        row: dict[str, Any] = {
+            "key": key,
+            "value": entry.value,
+            "controller": entry.label,
+            "gamma": entry.gamma,
+            "cell_id": result.cell_id,
+            "episodes": result.summary["episodes"],
+            "seed": result.summary["seed"],
+        }
+        row.update(summary_row(result.summary))
+        rows.append(row)
+    return rows
+
+
+def sweep_markdown(rows: list[dict], metrics: list[str], meta: dict[str, Any]) -> str:
+    controllers = ordered(rows, "controller")
+    lines = [
+        f"# Sweep: {meta['key']} on {meta['scenario']}",
+        "",
+        f"Policy `{meta['policy']}`; {meta['episodes']} episodes per cell on the same seeds "
+        f"(seed {meta['seed']}). Each entry: mean [95 % CI] over episodes.",
+        "",
+        f"    {meta['command']}",
+        "",
+    ]
+    if meta.get("training"):
+        lines += [f"Training distribution of `{meta['key']}`: {meta['training']}.", ""]
+    for metric in metrics:
+        table = []
+        for value in ordered(rows, "value"):
+            cells = [value]
+            for controller in controllers:
+                r = next(
+                    (r for r in rows if r["value"] == value and r["controller"] == controller),
+                    None,
+                )
+                if r is None:
+                    cells.append("–")
+                    continue
+                lo, hi = r.get(f"{metric}_ci95_lo"), r.get(f"{metric}_ci95_hi")
+                cells.append(f"{fmt(metric, r.get(metric))} [{fmt(metric, lo)}, {fmt(metric, hi)}]")
+            table.append(cells)
+        header = [meta["key"], *controllers]
+        lines += [f"## {title(metric)}", "", *markdown_table(header, table), ""]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ training range
+
+
+def _lookup(data: Any, key: str) -> Any:
+    for part in key.split("."):
+        if not isinstance(data, dict) or part not in data:
+            return None
+        data = data[part]
+    return data
+
+
+def training_range(policy: Path, key: str) -> TrainingRange | None:
+    """What the policy's training scenario (from its card) had at `key`, if it is numeric."""
+    from ruamel.yaml import YAML
+
+    from asrl_cli.rl.checkpoint import load_policy_file
+
+    text = load_policy_file(policy)["card"].get("scenario", {}).get("text", "")
+    if not text:
+        return None
+    value = _lookup(YAML(typ="safe").load(text), key)
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        return TrainingRange(f"training: {value:g}", points=(float(value),))
+    if not isinstance(value, dict):
+        number = as_number(str(value)) if value is not None else None
+        return None if number is None else TrainingRange(f"training: {number:g}", points=(number,))
+    if "uniform_int" in value or "uniform" in value:
+        kind = "uniform_int" if "uniform_int" in value else "uniform"
+        lo, hi = (float(v) for v in value[kind])
+        return TrainingRange(f"training: {kind} [{lo:g}, {hi:g}]", lo, hi)
+    if "normal" in value:
+        mean, std = float(value["normal"]["mean"]), float(value["normal"]["std"])
+        lo, hi = mean - 2 * std, mean + 2 * std
+        if value.get("clip"):
+            lo, hi = max(lo, float(value["clip"][0])), min(hi, float(value["clip"][1]))
+        return TrainingRange(f"training: normal({mean:g}, {std:g}) ± 2σ", lo, hi, points=(mean,))
+    if "choice" in value:
+        points = tuple(sorted({float(v) for v in value["choice"]}))
+        return TrainingRange(f"training: choice {list(points)}", points=points)
+    return None
+
+
+def write_outputs(
+    out: Path, rows: list[dict], meta: dict[str, Any], policy: Path
+) -> dict[str, Path]:
+    """sweep.csv, sweep.md, generalization.png and sweep.json in OUT."""
+    training = training_range(policy, meta["key"])
+    meta = {**meta, "training": training.label.removeprefix("training: ") if training else None}
+    metrics = headline_metrics(rows[0], rank=True)
+    paths = {"results": write_csv(out / "sweep.csv", rows)}
+    paths["summary"] = out / "sweep.md"
+    paths["summary"].write_text(sweep_markdown(rows, metrics, meta))
+    paths["figure"] = generalization_figure(
+        rows, meta["key"], metrics, out / "generalization.png", meta["scenario"], training
+    )
+    (out / "sweep.json").write_text(json.dumps({**meta, "kind": "sweep"}, indent=2) + "\n")
+    return paths
