@@ -242,7 +242,7 @@ def _setup_controller(
 ):
     """The env and controller of eval/render: a fixed gamma, OD-CBF, or a trained policy."""
     from asrl_cli.envs.factory import compile_file, env_from_compiled
-    from asrl_cli.evaluation.runner import BuiltinController, PolicyController
+    from asrl_cli.evaluation.runner import BuiltinController, attach_policy
 
     if policy is not None and (gamma is not None or od_cbf is not None):
         raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
@@ -254,12 +254,7 @@ def _setup_controller(
     compiled = compile_file(scenario, overrides)
     env = env_from_compiled(compiled, render_mode=render_mode)
     if policy is not None:
-        from asrl_cli.rl import LoadedPolicy
-
-        loaded = LoadedPolicy.load(policy)
-        env = loaded.wrap_env(env)
-        loaded.check_spaces(env.observation_space, env.action_space)
-        controller = PolicyController(loaded, deterministic=not stochastic)
+        env, controller = attach_policy(env, policy, deterministic=not stochastic)
         label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
         if stochastic:
             import torch

@@ -168,7 +168,7 @@ def run_cell(
 ) -> tuple[list[EpisodeRecord], dict]:
     """Run the cell's episodes in this process: (per-episode records, summary)."""
     from asrl_cli.envs.factory import compile_file, env_from_compiled
-    from asrl_cli.evaluation.runner import BuiltinController, PolicyController, run_episodes
+    from asrl_cli.evaluation.runner import BuiltinController, attach_policy, run_episodes
 
     compiled = compile_file(cell.scenario, cell_overrides(cell))
     env = env_from_compiled(compiled)
@@ -176,12 +176,7 @@ def run_cell(
     if cell.controller["kind"] == "policy":
         import torch
 
-        from asrl_cli.rl import LoadedPolicy
-
-        policy = LoadedPolicy.load(cell.controller["path"])
-        env = policy.wrap_env(env)
-        policy.check_spaces(env.observation_space, env.action_space)
-        controller = PolicyController(policy, deterministic=True)
+        env, controller = attach_policy(env, cell.controller["path"])
         # One thread: the same arithmetic in every worker, and no oversubscription of cores.
         threads = torch.get_num_threads()
         torch.set_num_threads(1)

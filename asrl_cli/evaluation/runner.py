@@ -60,6 +60,17 @@ class PolicyController:
         return self.policy.act(obs[None], deterministic=self.deterministic)[0]
 
 
+def attach_policy(env: gym.Env, path, deterministic: bool = True):
+    """(env with the policy's frame stack, PolicyController) for a policy file; refuses an env
+    whose spaces differ from the ones the policy was trained on."""
+    from asrl_cli.rl import LoadedPolicy
+
+    policy = LoadedPolicy.load(path)
+    env = policy.wrap_env(env)
+    policy.check_spaces(env.observation_space, env.action_space)
+    return env, PolicyController(policy, deterministic=deterministic)
+
+
 @dataclass
 class EpisodeRecord:
     episode: int

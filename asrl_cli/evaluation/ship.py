@@ -11,7 +11,7 @@ from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.plots import plot_runs
 from asrl_cli.evaluation.runner import (
     BuiltinController,
-    PolicyController,
+    attach_policy,
     episode_seeds,
     run_episodes,
     summarize,
@@ -38,18 +38,14 @@ def evaluate_policy_and_baselines(
     nominal: str | None = None,
 ) -> dict:
     """Summaries of the policy and of S-CBF at each gamma, over the same episode seeds."""
-    from asrl_cli.rl import LoadedPolicy
-
     seeds = episode_seeds(seed, episodes)
     extra = [f"agents.ego.nominal.kind={nominal}"] if nominal else []
     compiled = compile_file(scenario, extra)
-    policy = LoadedPolicy.load(policy_path)
-    env = policy.wrap_env(env_from_compiled(compiled))
-    policy.check_spaces(env.observation_space, env.action_space)
+    env, controller = attach_policy(env_from_compiled(compiled), policy_path)
     metrics = getattr(env.unwrapped, "summary_metrics", None)
     out = {
         "adaptive (policy)": summarize(
-            run_episodes(env, PolicyController(policy), seeds),
+            run_episodes(env, controller, seeds),
             seed=seed,
             scenario_sha256=compiled.loaded.sha256,
             controller=str(policy_path),
