@@ -7,6 +7,7 @@ One RL step repeats the decision for `frame_skip` env steps (paper: 3 x 0.1 s).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -297,19 +298,23 @@ class NavigationEnv(gym.Env):
         self._filter_others(u)
         res = self._filter_ego(gamma)
         u[0] = res.u
-        stats.add(res, np.linalg.norm(res.u - w.u_nom[0]))
+        du = res.u - w.u_nom[0]
+        stats.add(res, math.sqrt(du @ du))
         u += self.world.action_noise * (self.np_random.random(u.shape) - 0.5)
+        gx, gy = ep.goals[0]
         p0 = ep.x[0, self._p]
-        d_before = np.linalg.norm(p0 - ep.goals[0])
+        d_before = math.hypot(p0[0] - gx, p0[1] - gy)
         self.model.native_step.batch(ep.x, u, ep.theta, out=[ep.x])  # x <- step(x), in place
         np.clip(ep.x, ep.x_lo, ep.x_hi, out=ep.x)
         ep.steps += 1
         p = ep.x[:, self._p]
-        dist = np.linalg.norm(p[1:] - p[0], axis=1)
-        ep.min_distance = min(ep.min_distance, float(dist.min()))
-        collided = bool(np.any(dist < self.world.collision_distance_m))
-        d_after = np.linalg.norm(p[0] - ep.goals[0])
-        reached = bool(d_after < self.world.goal_tolerance_m)
+        rel = p[1:] - p[0]
+        closest = math.sqrt(float((rel * rel).sum(axis=1).min()))
+        ep.min_distance = min(ep.min_distance, closest)
+        collided = closest < self.world.collision_distance_m
+        p0 = ep.x[0, self._p]
+        d_after = math.hypot(p0[0] - gx, p0[1] - gy)
+        reached = d_after < self.world.goal_tolerance_m
         return (d_before - d_after) / (ep.start_distance + 1e-6), collided, reached
 
     def _nominal(self, waypoint) -> None:
