@@ -162,3 +162,18 @@ def test_eval_ablation_with_more_opponents(tmp_path):
     assert result.exit_code == 0, result.output
     rows = (out / "episodes.csv").read_text().splitlines()
     assert rows[1].split(",")[2] == "5"  # n_agents: the ego and 4 opponents
+
+
+@pytest.mark.parametrize("track", ["general", "oval", "hairpins"])
+def test_env_opponents_drive_without_wall_contact(track):
+    """The env's pure-pursuit opponents (lookahead along the raceline by track s) stay off the
+    walls on every shipped track."""
+    env = asrl_cli.make("racing_2opp_lattice", **FIXED, **{"world.track": track,
+                                                           "world.timeout_s": 8.0})
+    for seed in range(2):
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            *_, term, trunc, _ = env.step(np.zeros(0, np.float32))
+            done = term or trunc
+        assert not env.unwrapped.race.crashed[1:].any()

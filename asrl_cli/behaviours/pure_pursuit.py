@@ -174,6 +174,43 @@ class PurePursuit:
         )
         return PursuitCommand(steer=steer, speed=speed, target_xy=target, raceline_s=s)
 
+    def use_track(self, track, table_spacing_m: float = 0.05) -> None:
+        """Tabulate the raceline's arc length over the track's s, for :meth:`act_by_s`."""
+        s_track, _ = track.to_frenet(self._xy)
+        order = np.argsort(s_track)
+        # Unwrap the raceline's own s along increasing track s (one lap), then tabulate.
+        s_rl = np.unwrap(self.raceline.s[order], period=self.raceline.length)
+        n = int(np.ceil(track.length / table_spacing_m))
+        self._track_ds = track.length / n
+        grid = np.arange(n) * self._track_ds
+        self._s_of_track = np.interp(grid, s_track[order], s_rl, period=track.length)
+        self._track_n = n
+
+    def act_by_s(
+        self, pose: ArrayLike, track_s: ArrayLike, v: ArrayLike, speed_scale: ArrayLike
+    ) -> PursuitCommand:
+        """As :meth:`act`, with the lookahead measured along the raceline from the car's track
+        arc length (known to the simulator) instead of a nearest-point search: a table lookup
+        instead of a k-d tree query and a circle-polyline intersection (about 10x faster). For
+        cars near the raceline the target differs from the circle's by the chord-arc gap."""
+        q = np.atleast_2d(np.asarray(pose, dtype=float))
+        i = (np.floor(np.asarray(track_s) / self._track_ds).astype(int)) % self._track_n
+        s_r = self._s_of_track[i]
+        s_t = np.mod(s_r + self.lookahead(v), self.raceline.length)
+        target = np.column_stack(
+            [
+                np.interp(s_t, self.raceline.s, self.raceline.x, period=self.raceline.length),
+                np.interp(s_t, self.raceline.s, self.raceline.y, period=self.raceline.length),
+            ]
+        )
+        steer = steer_towards(q, target, self.wheelbase_m, self.max_steer_rad)
+        speed = np.clip(
+            np.asarray(speed_scale, dtype=float) * self.raceline.velocity_at(s_r),
+            0.0,
+            self.speed_cap_mps,
+        )
+        return PursuitCommand(steer=steer, speed=speed, target_xy=target, raceline_s=s_r)
+
 
 __all__ = [
     "PurePursuit",

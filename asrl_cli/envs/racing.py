@@ -109,6 +109,7 @@ class RacingEnv(gym.Env):
         )
         self.segments = TrackSegments(self.track)
         self.pursuit = PurePursuit(self.raceline)
+        self.pursuit.use_track(self.track)
         behaviour = spec.agents.opponents.behaviour
         self.lidar = (
             Lidar(self.track, n_beams=world.lidar_beams, fov_rad=world.lidar_fov_rad)
@@ -353,7 +354,7 @@ class RacingEnv(gym.Env):
         planner = self.compiled.spec.agents.opponents.behaviour.planner
         poses, v = self._poses()[1:], race.x[1:, self._v]
         if planner == "pure_pursuit":
-            cmd = self.pursuit.act(poses, v, race.speed_scale)
+            cmd = self.pursuit.act_by_s(poses, self._track_s()[1:], v, race.speed_scale)
             u[1:] = to_model_input(cmd.steer, cmd.speed, v)
         elif planner == "follow_the_gap":
             all_poses = self._poses()
