@@ -23,8 +23,10 @@ from asrl_cli.behaviours.lattice import LatticePlanner
 from asrl_cli.behaviours.local_plan import FrenetLocalPlanner
 from asrl_cli.behaviours.pure_pursuit import PurePursuit
 from asrl_cli.behaviours.vehicle_control import to_model_input
+from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import sample
 from asrl_cli.model.compile_racing import TRACK_CONTEXT, CompiledRacing
+from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, rectangles_overlap
@@ -107,6 +109,15 @@ class RacingEnv(gym.Env):
             self._rows,
             compiled.gamma_groups,
         )
+        # Every barrier row of the ego in one compiled call (walls, and opponents in slots).
+        self._rows_fn = NativeFunction(
+            build_rows_function(
+                compiled.ego_plan.barriers,
+                compiled.filter_model,
+                compiled.opponent_model,
+                self.max_opp,
+            )
+        )
         self.segments = TrackSegments(self.track)
         self.pursuit = PurePursuit(self.raceline)
         self.pursuit.use_track(self.track)
@@ -188,9 +199,14 @@ class RacingEnv(gym.Env):
         scale = np.array([sample(opp.behaviour.speed_scale, rng) for _ in range(n - 1)])
         if "speed_scale" in options:
             scale = np.full(n - 1, float(options["speed_scale"]))
-        params = {
-            b.name: self.compiled.ego_plan.draw(b, rng) for b in self.compiled.ego_plan.barriers
-        }
+        # The barriers' params live in one array (the fused rows function's input); each
+        # barrier's entry is a view, so the track context written per barrier lands in it.
+        drawn = [self.compiled.ego_plan.draw(b, rng) for b in self.compiled.ego_plan.barriers]
+        self._params_all = np.concatenate(drawn) if drawn else np.zeros(0)
+        params, start = {}, 0
+        for b, values in zip(self.compiled.ego_plan.barriers, drawn, strict=True):
+            params[b.name] = self._params_all[start : start + values.size]
+            start += values.size
         self.filter.set_input_bounds(u_lo[0], u_hi[0])
         self.filter.reset()
         self.race = RaceState(
@@ -209,6 +225,20 @@ class RacingEnv(gym.Env):
         )
         self._s_hint = np.mod(s0, length)
         self._views = {"x0": x[0], "x_opp": x[1:], "theta0": theta[0], "theta_opp": theta[1:]}
+        m = self.max_opp
+        self._opp_x = np.zeros((m, self.model.nx))
+        self._opp_x[:, self._p] = 1e4  # unused opponent slots: far away, rows inactive
+        self._opp_x_flat = self._opp_x.reshape(1, -1)
+        self._opp_theta = np.tile(theta[0], (m, 1))
+        self._opp_theta_flat = self._opp_theta.reshape(1, -1)
+        rows = self.filter.nr
+        self._h, self._h_next = np.zeros((1, rows)), np.zeros((1, rows))
+        self._grad = np.zeros((1, rows * self.model.nu))
+        self._active = np.zeros(rows, dtype=bool)
+        start = 0
+        for b, r in zip(self.compiled.ego_plan.barriers, self._rows, strict=True):
+            self._active[start : start + (n - 1 if b.pairwise else 1)] = True
+            start += r
         self._lattices = self._make_lattices(n)
         self._plan = None
         self.last_filter = None
@@ -399,24 +429,19 @@ class RacingEnv(gym.Env):
     def _barrier_rows(self, u_lin: np.ndarray):
         """(h, h_next, grad, active) of the ego's barrier rows, linearised at u_lin."""
         race = self.race
-        rows = self.filter.nr
-        h, h_next = np.zeros(rows), np.zeros(rows)
-        grad, active = np.zeros((rows, self.model.nu)), np.zeros(rows, bool)
-        start = 0
-        opp = slice(1, race.n)
-        for b, r in zip(self.compiled.ego_plan.barriers, self._rows, strict=True):
-            k = race.n - 1 if b.pairwise else 1
-            if k:
-                xo, to = (
-                    (race.x[opp], race.theta[opp]) if b.pairwise else (race.x[0], race.theta[0])
-                )
-                sl = slice(start, start + k)
-                h[sl], h_next[sl], grad[sl] = b.rows_batch(
-                    race.x[0], u_lin, xo, race.barrier_params[b.name], race.theta_filter, to
-                )
-                active[sl] = True
-            start += r
-        return h, h_next, grad, active
+        n_opp = race.n - 1
+        self._opp_x[:n_opp] = race.x[1:]
+        self._opp_theta[:n_opp] = race.theta[1:]  # with this step's track context
+        self._rows_fn.batch(
+            self._views["x0"],
+            u_lin,
+            self._opp_x_flat,
+            race.theta_filter,
+            self._opp_theta_flat,
+            self._params_all,
+            out=[self._h, self._h_next, self._grad],
+        )
+        return (self._h[0], self._h_next[0], self._grad.reshape(-1, self.model.nu), self._active)
 
     def _collisions(self) -> bool:
         """Ego contact ends the episode; an opponent that hits a wall stops where it is."""

@@ -133,3 +133,40 @@ def compile_barrier(
         row_fn=row_fn,
         affine_in_u=not ca.depends_on(grad, u),
     )
+
+
+def build_rows_function(
+    barriers: list[CompiledBarrier], model: CompiledModel, other_model: CompiledModel, n_others: int
+) -> ca.Function:
+    """All of an agent's barrier rows in one function: every pairwise barrier against
+    `n_others` neighbour slots, every single barrier once, in that barrier order.
+
+    (x, u, X_others, theta, Theta_others, params) -> (h, h_next, grad) with X_others /
+    Theta_others row by row and params the barriers' params concatenated; grad is rows x nu
+    (row-major when flattened by NativeFunction: column-major of its transpose)."""
+    nx, nu, npo = model.nx, model.nu, len(other_model.param_names)
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    xo, to = ca.SX.sym("X_others", n_others * other_model.nx), ca.SX.sym("Theta", n_others * npo)
+    theta = ca.SX.sym("theta", len(model.param_names))
+    sizes = [len(b.param_names) for b in barriers]
+    params = ca.SX.sym("params", sum(sizes))
+    hs, hns, grads = [], [], []
+    start = 0
+    for b, size in zip(barriers, sizes, strict=True):
+        pb = params[start : start + size]
+        start += size
+        slots = range(n_others) if b.pairwise else [None]
+        for j in slots:
+            if j is None:  # a single barrier: "other" is the agent itself
+                xo_j, to_j = x, theta
+            else:
+                xo_j = xo[j * other_model.nx : (j + 1) * other_model.nx]
+                to_j = to[j * npo : (j + 1) * npo]
+            h, hn, g = b.row_fn(x, u, xo_j, pb, theta, to_j)
+            hs.append(h)
+            hns.append(hn)
+            grads.append(g.T)
+    grad = ca.vertcat(*grads)  # (rows, nu)
+    return ca.Function(
+        "rows", [x, u, xo, theta, to, params], [ca.vertcat(*hs), ca.vertcat(*hns), grad.T]
+    )
