@@ -15,7 +15,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 
 
 def env_seeds(seed: int, num_envs: int) -> list[int]:
@@ -30,15 +30,17 @@ def env_seeds(seed: int, num_envs: int) -> list[int]:
 def make_vector_env(
     env_fns: Sequence[Callable[[], gym.Env]], asynchronous: bool = False
 ) -> VectorEnv:
-    """A ``SyncVectorEnv`` or ``AsyncVectorEnv`` (one process per env) in ``SAME_STEP``
-    autoreset mode.
+    """A ``SyncVectorEnv``, or worker processes (one per core, shared memory:
+    ``asrl_cli.rl.workers.ProcessVectorEnv``), in ``SAME_STEP`` autoreset mode.
 
     :param env_fns: one zero-argument factory per env.
-    :param asynchronous: use ``AsyncVectorEnv``; worth it once an env step costs more than the
-        inter-process round trip (about 0.1 ms), i.e. for the real CBF envs.
+    :param asynchronous: step the envs in worker processes. gymnasium's AsyncVectorEnv was
+        measured at ~1 ms of overhead per step here, which cancelled the second core.
     """
     if asynchronous:
-        return AsyncVectorEnv(list(env_fns), autoreset_mode=AutoresetMode.SAME_STEP)
+        from asrl_cli.rl.workers import ProcessVectorEnv
+
+        return ProcessVectorEnv(list(env_fns))
     return SyncVectorEnv(list(env_fns), autoreset_mode=AutoresetMode.SAME_STEP)
 
 
