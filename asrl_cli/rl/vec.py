@@ -34,8 +34,8 @@ def make_vector_env(
     ``asrl_cli.rl.workers.ProcessVectorEnv``), in ``SAME_STEP`` autoreset mode.
 
     :param env_fns: one zero-argument factory per env.
-    :param asynchronous: step the envs in worker processes. gymnasium's AsyncVectorEnv was
-        measured at ~1 ms of overhead per step here, which cancelled the second core.
+    :param asynchronous: step the envs in worker processes (no faster on this VM: see
+        asrl_cli/rl/workers.py for the measurement).
     """
     if asynchronous:
         from asrl_cli.rl.workers import ProcessVectorEnv

@@ -1,12 +1,16 @@
 """A vector env of worker processes that share memory: what `training.async_envs` uses.
 
-gymnasium's AsyncVectorEnv costs about 1 ms per step here on top of the envs themselves (one
-process per env and a full info dict through a pipe each step), which cancels the second core.
-Here W workers (one per core) each own N/W envs; actions and observations travel through
-shared arrays, and the pipe carries only the few per-env numbers the trainer reads: reward,
+W workers (one per core) each own N/W envs; actions and observations travel through shared
+arrays, and the pipe carries only the few per-env numbers the trainer reads: reward,
 termination, truncation, `info["cost"]` and `info["gamma"]`, plus the final observation of an
 episode that ended. Autoreset is gymnasium's SAME_STEP, and the info layout is gymnasium's,
-so `asrl_cli.rl.vec.info_values` reads both alike.
+so `asrl_cli.rl.vec.info_values` reads both alike, and results equal SyncVectorEnv's.
+
+Measured on this 2-vCPU VM (navigation, 4 envs): 1,500 env steps/s, the same as in-process
+(1,520) and as gymnasium's AsyncVectorEnv. A pipe round trip costs 21 us, but each step's
+hand-off makes the waiting vCPU halt: a worker that steps one env per message spends 0.87 ms
+in env.step (0.55 ms in the parent) and 1.42 ms per round trip. Stepping in workers pays only
+when workers run many steps per message, i.e. when they also run the policy (next step).
 """
 
 from __future__ import annotations
