@@ -185,6 +185,27 @@ class PurePursuit:
         grid = np.arange(n) * self._track_ds
         self._s_of_track = np.interp(grid, s_track[order], s_rl, period=track.length)
         self._track_n = n
+        # The raceline itself on a uniform grid of its own arc length (x, y, v), so lookups
+        # are an index and a linear blend instead of np.interp(period=...), which sorts.
+        rl = self.raceline
+        m = int(np.ceil(rl.length / table_spacing_m))
+        self._rl_ds = rl.length / m
+        g = np.arange(m + 1) * self._rl_ds  # one extra node closes the loop
+        self._rl_table = np.column_stack(
+            [
+                np.interp(g, rl.s, rl.x, period=rl.length),
+                np.interp(g, rl.s, rl.y, period=rl.length),
+                np.interp(g, rl.s, rl.v, period=rl.length),
+            ]
+        )
+        self._rl_n = m
+
+    def _raceline_at(self, s: FloatArray) -> FloatArray:
+        """(x, y, v) of the raceline at arc lengths s (any real), linearly interpolated."""
+        u = np.mod(s, self.raceline.length) / self._rl_ds
+        i = np.minimum(u.astype(int), self._rl_n - 1)
+        w = (u - i)[:, None]
+        return (1.0 - w) * self._rl_table[i] + w * self._rl_table[i + 1]
 
     def act_by_s(
         self, pose: ArrayLike, track_s: ArrayLike, v: ArrayLike, speed_scale: ArrayLike
