@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from asrl_cli.evaluation.controllers import setup_controller
 from asrl_cli.scenario.errors import ScenarioError
 
 app = typer.Typer(
@@ -210,16 +211,6 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     )
 
 
-def _gamma_overrides(gamma: float | None, od_cbf: float | None) -> list[str]:
-    if gamma is not None and od_cbf is not None:
-        raise ValueError("give either --gamma (S-CBF) or --od-cbf (OD-CBF), not both")
-    if gamma is not None:
-        return ["safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
-    if od_cbf is not None:
-        return ["safety.class_k.gamma=optimal_decay", f"safety.class_k.value={od_cbf}"]
-    return []
-
-
 PolicyOption = Annotated[Path | None, typer.Option(help="A trained policy file (.pt).")]
 GammaOption = Annotated[float | None, typer.Option(help="Fixed gamma (S-CBF).")]
 OdOption = Annotated[float | None, typer.Option("--od-cbf", help="OD-CBF with this nominal gamma.")]
@@ -227,43 +218,6 @@ NominalOption = Annotated[
     str | None,
     typer.Option(help="Racing: the ego's built-in low level, local_plan or lattice (ablation)."),
 ]
-
-
-def _setup_controller(
-    scenario: str,
-    overrides: list[str],
-    gamma: float | None,
-    od_cbf: float | None,
-    policy: Path | None,
-    stochastic: bool,
-    nominal: str | None,
-    seed: int,
-    render_mode: str | None = None,
-):
-    """The env and controller of eval/render: a fixed gamma, OD-CBF, or a trained policy."""
-    from asrl_cli.envs.factory import compile_file, env_from_compiled
-    from asrl_cli.evaluation.runner import BuiltinController, attach_policy
-
-    if policy is not None and (gamma is not None or od_cbf is not None):
-        raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
-    if policy is None and gamma is None and od_cbf is None:
-        raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
-    overrides = [*overrides, *_gamma_overrides(gamma, od_cbf)]
-    if nominal is not None:
-        overrides.append(f"agents.ego.nominal.kind={nominal}")
-    compiled = compile_file(scenario, overrides)
-    env = env_from_compiled(compiled, render_mode=render_mode)
-    if policy is not None:
-        env, controller = attach_policy(env, policy, deterministic=not stochastic)
-        label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
-        if stochastic:
-            import torch
-
-            torch.manual_seed(seed)  # sampled actions are reproducible too
-    else:
-        controller = BuiltinController(env)
-        label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
-    return compiled, env, controller, label
 
 
 @app.command(name="eval")
@@ -282,12 +236,15 @@ def eval_cmd(
     out: Annotated[
         Path | None, typer.Option(help="Directory for summary.json and episodes.csv.")
     ] = None,
+    workers: Annotated[
+        int, typer.Option(min=1, help="Processes (same numbers as 1: per-episode seeds).")
+    ] = 1,
     set_: SetOption = None,
 ) -> None:
     """Evaluate a controller over seeded episodes: a table, OUT/summary.json, OUT/episodes.csv."""
     from asrl_cli.evaluation.runner import episode_seeds, run_episodes, summarize, write_results
 
-    compiled, env, controller, label = _setup_controller(
+    compiled, env, controller, label = setup_controller(
         scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, seed
     )
     seeds = episode_seeds(seed, episodes)
@@ -296,9 +253,25 @@ def eval_cmd(
     } or None
     with _progress() as progress:
         task = progress.add_task(f"eval {compiled.name}", total=episodes)
-        records = run_episodes(
-            env, controller, seeds, options, on_episode=lambda _: progress.advance(task)
-        )
+        if workers > 1:
+            from asrl_cli.evaluation.parallel import EvalJob, run_parallel
+
+            job = EvalJob(
+                scenario,
+                tuple(set_ or []),
+                gamma,
+                od_cbf,
+                None if policy is None else str(policy),
+                stochastic,
+                nominal,
+                seed,
+                options,
+            )
+            records = run_parallel(job, seeds, workers, on_done=lambda k: progress.advance(task, k))
+        else:
+            records = run_episodes(
+                env, controller, seeds, options, on_episode=lambda _: progress.advance(task)
+            )
     summary = summarize(
         records,
         seed=seed,
@@ -328,7 +301,7 @@ def render(
     from asrl_cli.evaluation.record import record_episode
     from asrl_cli.evaluation.runner import episode_seeds
 
-    _, env, controller, label = _setup_controller(
+    _, env, controller, label = setup_controller(
         scenario, list(set_ or []), gamma, od_cbf, policy, False, nominal, seed, "rgb_array"
     )
     summary = record_episode(env, controller, episode_seeds(seed, 1)[0], out)

@@ -211,3 +211,28 @@ def test_shipped_scenario_found_by_name_or_file_name():
     for name in ("navigation_e2e", "navigation_e2e.yaml", str(Path("x") / "navigation_e2e.yaml")):
         result = run("validate", name)
         assert result.exit_code == 0, result.output
+
+
+def test_eval_workers_give_the_same_episodes(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    for out, workers in ((one, "1"), (two, "2")):
+        result = run(
+            "eval",
+            "--scenario",
+            "navigation",
+            "--od-cbf",
+            "0.5",
+            "--episodes",
+            "5",
+            "--seed",
+            "4",
+            "--workers",
+            workers,
+            "--out",
+            str(out),
+        )
+        assert result.exit_code == 0, result.output
+    assert (one / "episodes.csv").read_text() == (two / "episodes.csv").read_text()
+    assert json.loads((one / "summary.json").read_text()) == json.loads(
+        (two / "summary.json").read_text()
+    )

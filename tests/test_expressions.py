@@ -406,8 +406,15 @@ class Reject(Exception):
 
 
 CALLS = {
-    "abs": abs, "sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "tanh": math.tanh,
-    "exp": math.exp, "min": min, "max": max, "clip": lambda v, lo, hi: min(max(v, lo), hi),
+    "abs": abs,
+    "sqrt": math.sqrt,
+    "sin": math.sin,
+    "cos": math.cos,
+    "tanh": math.tanh,
+    "exp": math.exp,
+    "min": min,
+    "max": max,
+    "clip": lambda v, lo, hi: min(max(v, lo), hi),
 }
 ARITHMETIC = {"+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv}
 COMPARE = {"<": float.__lt__, "<=": float.__le__, ">": float.__gt__, ">=": float.__ge__}

@@ -144,9 +144,24 @@ def test_track_and_render_commands(tmp_path):
     assert result.exit_code == 0, result.output
     assert len(csv.read_text().strip().splitlines()) > 100
     gif = tmp_path / "ep.gif"
-    result = runner.invoke(app, ["render", "--scenario", "racing_2opp", "--gamma", "0.5",
-                                 "--nominal", "lattice", "--seed", "3", "--out", str(gif),
-                                 "--set", "world.timeout_s=1.0"])
+    result = runner.invoke(
+        app,
+        [
+            "render",
+            "--scenario",
+            "racing_2opp",
+            "--gamma",
+            "0.5",
+            "--nominal",
+            "lattice",
+            "--seed",
+            "3",
+            "--out",
+            str(gif),
+            "--set",
+            "world.timeout_s=1.0",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert gif.stat().st_size > 10_000
     result = runner.invoke(app, ["track", "show", "nowhere.yaml"])
@@ -155,10 +170,26 @@ def test_track_and_render_commands(tmp_path):
 
 def test_eval_ablation_with_more_opponents(tmp_path):
     out = tmp_path / "abl"
-    result = CliRunner().invoke(app, [
-        "eval", "--scenario", "racing_nopp", "--gamma", "0.5", "--nominal", "lattice",
-        "--n-opponents", "4", "--episodes", "1", "--out", str(out),
-        "--set", "world.timeout_s=2.0"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "--scenario",
+            "racing_nopp",
+            "--gamma",
+            "0.5",
+            "--nominal",
+            "lattice",
+            "--n-opponents",
+            "4",
+            "--episodes",
+            "1",
+            "--out",
+            str(out),
+            "--set",
+            "world.timeout_s=2.0",
+        ],
+    )
     assert result.exit_code == 0, result.output
     rows = (out / "episodes.csv").read_text().splitlines()
     assert rows[1].split(",")[2] == "5"  # n_agents: the ego and 4 opponents
@@ -168,8 +199,9 @@ def test_eval_ablation_with_more_opponents(tmp_path):
 def test_env_opponents_drive_without_wall_contact(track):
     """The env's pure-pursuit opponents (lookahead along the raceline by track s) stay off the
     walls on every shipped track."""
-    env = asrl_cli.make("racing_2opp_lattice", **FIXED, **{"world.track": track,
-                                                           "world.timeout_s": 8.0})
+    env = asrl_cli.make(
+        "racing_2opp_lattice", **FIXED, **{"world.track": track, "world.timeout_s": 8.0}
+    )
     for seed in range(2):
         env.reset(seed=seed)
         done = False

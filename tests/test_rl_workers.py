@@ -30,8 +30,9 @@ def test_process_vector_env_matches_sync():
             for x, y in zip(ra[:4], rb[:4], strict=True):
                 np.testing.assert_array_equal(x, y)
             for key, shape in (("cost", ()), ("gamma", (1,))):
-                np.testing.assert_array_equal(info_values(ra[4], key, n, shape)[0],
-                                              info_values(rb[4], key, n, shape)[0])
+                np.testing.assert_array_equal(
+                    info_values(ra[4], key, n, shape)[0], info_values(rb[4], key, n, shape)[0]
+                )
             ia, fa = final_observations(ra[4], n)
             ib, fb = final_observations(rb[4], n)
             np.testing.assert_array_equal(ia, ib)

@@ -287,20 +287,37 @@ def test_racing_opponent_barrier_stays_nonnegative_where_feasible():
     assert not b.affine_in_u
     theta = model.param_defaults
     _, _, u_lo, u_hi = model.bounds(theta)
-    filt = SafetyFilter(2, np.zeros(1, int), 1, mode="fixed", gamma_range=(0.01, 1.0),
-                        decay_penalty=0.0, slack_penalty=100.0, policy="slack")
+    filt = SafetyFilter(
+        2,
+        np.zeros(1, int),
+        1,
+        mode="fixed",
+        gamma_range=(0.01, 1.0),
+        decay_penalty=0.0,
+        slack_penalty=100.0,
+        policy="slack",
+    )
     filt.set_input_bounds(u_lo, u_hi)
     rng = np.random.default_rng(5)
     checked = 0
     while checked < 2000:
         ego = np.array([0.0, 0.0, 0.0, rng.uniform(2, 7), 0.0, 0.0])
-        opp = np.array([rng.uniform(2, 6), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3),
-                        rng.uniform(0, 3), 0.0, 0.0])
+        opp = np.array(
+            [
+                rng.uniform(2, 6),
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(-0.3, 0.3),
+                rng.uniform(0, 3),
+                0.0,
+                0.0,
+            ]
+        )
         tb = b.param_defaults
         if b.values_batch(ego, opp, tb)[0] < 0:
             continue
         gamma = np.array([rng.uniform(0.05, 1.0)])
         for _ in range(30):
+
             def rows_at(u, ego=ego, opp=opp, tb=tb):
                 h, hn, g = b.rows_batch(ego, u, opp, tb, theta, theta)
                 return h, hn, g, np.ones(1, bool)

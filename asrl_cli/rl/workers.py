@@ -76,7 +76,8 @@ class ProcessVectorEnv:
         self._act_shm = ctx.RawArray("f", max(n * act_dim, 1))
         self._obs = np.frombuffer(self._obs_shm, dtype=np.float32).reshape(n, obs_dim)
         self._act = np.frombuffer(self._act_shm, dtype=np.float32)[: n * act_dim].reshape(
-            n, act_dim)
+            n, act_dim
+        )
         w = max(1, min(workers or os.cpu_count() or 1, n))
         bounds = np.linspace(0, n, w + 1).astype(int)
         self._slices = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
@@ -85,8 +86,15 @@ class ProcessVectorEnv:
             parent, child = ctx.Pipe()
             proc = ctx.Process(
                 target=_worker,
-                args=(child, list(env_fns[a:b]), self._obs_shm, self._act_shm,
-                      (n, obs_dim), (n, act_dim), a),
+                args=(
+                    child,
+                    list(env_fns[a:b]),
+                    self._obs_shm,
+                    self._act_shm,
+                    (n, obs_dim),
+                    (n, act_dim),
+                    a,
+                ),
                 daemon=True,
             )
             proc.start()

@@ -1,0 +1,53 @@
+"""The controller of an evaluation: a fixed gamma (S-CBF), OD-CBF, or a trained policy, with
+the env it drives. Shared by `asrl eval`, `asrl render` and the parallel evaluation workers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def gamma_overrides(gamma: float | None, od_cbf: float | None) -> list[str]:
+    if gamma is not None and od_cbf is not None:
+        raise ValueError("give either --gamma (S-CBF) or --od-cbf (OD-CBF), not both")
+    if gamma is not None:
+        return ["safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
+    if od_cbf is not None:
+        return ["safety.class_k.gamma=optimal_decay", f"safety.class_k.value={od_cbf}"]
+    return []
+
+
+def setup_controller(
+    scenario: str,
+    overrides: list[str],
+    gamma: float | None,
+    od_cbf: float | None,
+    policy: Path | None,
+    stochastic: bool,
+    nominal: str | None,
+    seed: int,
+    render_mode: str | None = None,
+):
+    """The env and controller of eval/render: a fixed gamma, OD-CBF, or a trained policy."""
+    from asrl_cli.envs.factory import compile_file, env_from_compiled
+    from asrl_cli.evaluation.runner import BuiltinController, attach_policy
+
+    if policy is not None and (gamma is not None or od_cbf is not None):
+        raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
+    if policy is None and gamma is None and od_cbf is None:
+        raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
+    overrides = [*overrides, *gamma_overrides(gamma, od_cbf)]
+    if nominal is not None:
+        overrides.append(f"agents.ego.nominal.kind={nominal}")
+    compiled = compile_file(scenario, overrides)
+    env = env_from_compiled(compiled, render_mode=render_mode)
+    if policy is not None:
+        env, controller = attach_policy(env, policy, deterministic=not stochastic)
+        label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
+        if stochastic:
+            import torch
+
+            torch.manual_seed(seed)  # sampled actions are reproducible too
+    else:
+        controller = BuiltinController(env)
+        label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
+    return compiled, env, controller, label

@@ -1,0 +1,68 @@
+"""`asrl eval --workers N`: the episodes of one evaluation split over worker processes.
+
+Each episode has its own seed and the env resets everything per episode (solver warm start
+included), so an episode's record does not depend on which process runs it or what ran
+before: chunks are run in separate processes and put back in episode order, and the result
+equals a single-process run byte for byte (tested)."""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+
+from asrl_cli.evaluation.runner import EpisodeRecord, run_episodes
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    """Everything a worker needs to rebuild the env and controller (picklable)."""
+
+    scenario: str
+    overrides: tuple[str, ...]
+    gamma: float | None
+    od_cbf: float | None
+    policy: str | None
+    stochastic: bool
+    nominal: str | None
+    seed: int
+    options: dict | None
+
+
+def _run_chunk(job: EvalJob, seeds: list[int], first: int) -> list[EpisodeRecord]:
+    from pathlib import Path
+
+    from asrl_cli.evaluation.controllers import setup_controller
+
+    _, env, controller, _ = setup_controller(
+        job.scenario,
+        list(job.overrides),
+        job.gamma,
+        job.od_cbf,
+        Path(job.policy) if job.policy else None,
+        job.stochastic,
+        job.nominal,
+        job.seed,
+    )
+    try:
+        records = run_episodes(env, controller, seeds, job.options)
+    finally:
+        env.close()
+    return [replace(r, episode=first + k) for k, r in enumerate(records)]
+
+
+def run_parallel(job: EvalJob, seeds: list[int], workers: int, on_done=None) -> list[EpisodeRecord]:
+    """Run the episodes in `workers` processes (contiguous chunks), in episode order."""
+    n = len(seeds)
+    bounds = [round(i * n / workers) for i in range(workers + 1)]
+    chunks = [(seeds[a:b], a) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch/casadi
+    with ProcessPoolExecutor(max_workers=len(chunks), mp_context=ctx) as pool:
+        futures = [pool.submit(_run_chunk, job, part, first) for part, first in chunks]
+        records: list[EpisodeRecord] = []
+        for future in futures:
+            part = future.result()
+            records.extend(part)
+            if on_done is not None:
+                on_done(len(part))
+    return records
