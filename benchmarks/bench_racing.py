@@ -3,7 +3,9 @@
 Per car count: the RL step (0.1 s of racing: 5 control steps of planners and the ego's CBF-QP,
 10 simulation steps of every car), the control step, and the ego's QP solve time, for the
 end-to-end scenario and the lattice ablation, next to the authors' figure on this machine kind
-(reference: 72.4 ms per RL step with 3 cars and the CBF on).
+(reference: 72.4 ms per RL step with 3 cars and the CBF on). The QP time is that of the call
+that produced the applied input: on the exact path a compiled SQP stage, which evaluates the
+barrier rows too (`safety/sqp_stage.py`); calls where the nominal input was safe are not timed.
 """
 
 from __future__ import annotations

@@ -116,14 +116,14 @@ class RacingEnv(gym.Env):
             compiled.gamma_groups,
         )
         # Every barrier row of the ego in one compiled call (walls, and opponents in slots).
-        self._rows_fn = NativeFunction(
-            build_rows_function(
-                compiled.ego_plan.barriers,
-                compiled.filter_model,
-                compiled.opponent_model,
-                self.max_opp,
-            )
+        rows = build_rows_function(
+            compiled.ego_plan.barriers,
+            compiled.filter_model,
+            compiled.opponent_model,
+            self.max_opp,
         )
+        self._rows_fn = NativeFunction(rows)
+        self.filter.attach_stage(rows)  # the SQP iterations as compiled calls of these rows
         self.segments = TrackSegments(self.track)
         self._footprint_diagonal = float(np.hypot(world.car_length_m, world.car_width_m))
         self.pursuit = PurePursuit(self.raceline)
@@ -248,6 +248,15 @@ class RacingEnv(gym.Env):
         for b, r in zip(self.compiled.ego_plan.barriers, self._rows, strict=True):
             self._active[start : start + (n - 1 if b.pairwise else 1)] = True
             start += r
+        if self.filter.stage is not None:
+            self.filter.stage.bind(
+                self._views["x0"],
+                self._opp_x_flat,
+                self.race.theta_filter,
+                self._opp_theta_flat,
+                self._params_all,
+                self._active.astype(float),
+            )
         # [x, y, psi, v] of every car, refreshed in place: the compiled control laws see the
         # same buffers every call (no re-binding), and slices of it are made once here.
         self._kin_cols = np.array([self._p.start, self._p.start + 1, self._psi, self._v])
@@ -436,6 +445,9 @@ class RacingEnv(gym.Env):
         fallback = None
         if self.compiled.fallback_fn is not None:
             fallback = lambda: self.compiled.fallback_fn(race.x[0], race.theta[0]).full().ravel()  # noqa: E731
+        n_opp = race.n - 1  # the opponents' rows see this step's states and track context
+        self._opp_x[:n_opp] = race.x[1:]
+        self._opp_theta[:n_opp] = race.theta[1:]
         # The wall and opponent barriers are not affine in (a, beta): near h = 0 one
         # linearisation can miss, so the rows are refined at the solution (SQP).
         return self.filter.solve_sqp(
@@ -444,10 +456,7 @@ class RacingEnv(gym.Env):
 
     def _barrier_rows(self, u_lin: np.ndarray):
         """(h, h_next, grad, active) of the ego's barrier rows, linearised at u_lin."""
-        race = self.race
-        n_opp = race.n - 1
-        self._opp_x[:n_opp] = race.x[1:]
-        self._opp_theta[:n_opp] = race.theta[1:]  # with this step's track context
+        race = self.race  # the opponent buffers are refreshed by _filter
         self._u_lin[:] = u_lin  # a persistent buffer: the compiled call keeps its binding
         self._rows_fn.batch(
             self._views["x0"],

@@ -27,6 +27,7 @@ import scipy.sparse as sp
 
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.small_qp import build_projection
+from asrl_cli.safety.sqp_stage import SQP_TOL, SqpStage
 
 SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
 OSQP_INFTY = 1e30  # osqp's infinity: bounds beyond it are treated as absent
@@ -130,6 +131,7 @@ class SafetyFilter:
             self._ex_in = [np.zeros(nu), np.zeros(nr * nu), np.zeros(nr), np.zeros(nr)]
             self._ex_in += [np.zeros(nu), np.zeros(nu)]
             self._ex_out = [np.zeros((1, nu)), np.zeros((1, 1))]
+        self.stage: SqpStage | None = None  # see attach_stage
 
     # -- layout: z = [u (nu), g (n_gvars), s (nr)]; rows = [barrier (nr), u box (nu), g box, s >= 0]
     def _setup(self, eps_abs: float, eps_rel: float, max_iter: int, rho: float, polish: bool):
@@ -222,6 +224,17 @@ class SafetyFilter:
         self._upper[s] = np.minimum(u_hi, OSQP_INFTY)
         self._u_lo, self._u_hi = self._lower[s].copy(), self._upper[s].copy()
         self.solver.update(l=self._lower, u=self._upper)
+        if self.stage is not None:
+            self.stage.lo[:], self.stage.hi[:] = self._u_lo, self._u_hi
+
+    def attach_stage(self, rows) -> None:
+        """Run solve_sqp's exact iterations as compiled stages of these rows (a
+        `build_rows_function` casadi Function); the caller then binds the rows' inputs with
+        `stage.bind`. Only where the exact path applies (1-2 inputs, fixed or adaptive gamma)."""
+        if self._exact is None:
+            return
+        self.stage = SqpStage(rows, self.nu, self.nr, self.w)
+        self.stage.lo[:], self.stage.hi[:] = self._u_lo, self._u_hi
 
     def solve(
         self,
@@ -311,14 +324,21 @@ class SafetyFilter:
         gamma: np.ndarray,
         iterations: int,
         fallback: Callable[[], np.ndarray] | None = None,
-        tol: float = 1e-6,
+        tol: float = SQP_TOL,
     ) -> FilterResult:
         """solve() with SQP refinement for barriers that are not affine in u.
 
         `rows_at(u)` gives (h, h_next, grad, active) linearised at u. After each solve the rows
         are evaluated at the solution; where the exact h_next already meets the CBF condition
         (within tol) the loop stops, else it re-linearises there, up to `iterations` times. So
-        the extra cost is one row evaluation per step away from the constraints."""
+        the extra cost is one row evaluation per step away from the constraints.
+        With a bound stage (attach_stage) the same iterations run compiled; this numpy/osqp
+        path then only decides the calls a stage cannot (non-finite or infeasible rows)."""
+        stage = self.stage
+        if stage is not None and stage.row_inputs is not None and tol == SQP_TOL:
+            staged = self._solve_staged(u_nom, gamma, iterations)
+            if staged is not None:
+                return staged
         u_ref = np.minimum(np.maximum(u_nom, self._u_lo), self._u_hi)
         rows = rows_at(u_ref)
         if self._nominal_is_safe(u_ref, rows, gamma):
@@ -334,6 +354,45 @@ class SafetyFilter:
                 break
             res = self.solve(u_nom, h, h_next, grad, active, gamma, fallback=fallback, u_lin=u_lin)
         return res
+
+    def _solve_staged(self, u_nom, gamma, iterations) -> FilterResult | None:
+        """solve_sqp's iterations on the compiled stage: None where the numpy/osqp path must
+        decide (non-finite rows, or rows that no input meets: osqp's slacks)."""
+        stage = self.stage
+        stage.u_nom[:] = u_nom
+        np.subtract(1.0, gamma[self.row_group], out=stage.keep)
+        u_ref = np.minimum(np.maximum(u_nom, self._u_lo), self._u_hi)
+        active = stage.row_inputs[-1] > 0.5
+        t0 = time.perf_counter()
+        finite, nominal_ok, _, feasible = stage.run(u_ref) > 0.5
+        solve_us = (time.perf_counter() - t0) * 1e6
+        if nominal_ok:
+            return self._nominal_result(u_ref, (stage.h[0], None, None, active), gamma)
+        if not (finite and feasible):
+            return None
+        u, h = stage.u[0].copy(), stage.h[0].copy()
+        for _ in range(iterations):
+            t0 = time.perf_counter()
+            finite, _, sqp_ok, feasible = stage.run(u) > 0.5
+            if sqp_ok:
+                break
+            if not (finite and feasible):
+                return None
+            u = stage.u[0].copy()
+            solve_us = (time.perf_counter() - t0) * 1e6
+        return FilterResult(
+            u=u,
+            u_qp=u.copy(),
+            slack=np.zeros(self.nr),
+            gamma=np.array(gamma, dtype=float),
+            status=EXACT,
+            iterations=0,
+            solve_us=solve_us,
+            infeasible=False,
+            fallback=False,
+            h=h,
+            active=active,
+        )
 
     def _solve_exact(self, u_nom, g_unit, rhs, on, gamma, h) -> FilterResult | None:
         """The hard-constrained projection by enumeration; None when no input meets every row.
