@@ -272,11 +272,6 @@ def eval_cmd(
 
     if record and out is None:
         raise ValueError("--record needs --out: the videos go to OUT/videos/")
-    if record and stochastic and (workers > 1 or backend is Backend.ray) and episodes > 1:
-        raise ValueError(
-            "--record with --stochastic needs --workers 1 and the local backend: each worker "
-            "seeds the sampling anew, so the episodes it ran cannot be replayed for videos"
-        )
     _check_backend(backend)
     compiled, env, controller, label = setup_controller(
         scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, seed
@@ -322,8 +317,9 @@ def eval_cmd(
     if record:
         from asrl_cli.evaluation.record import VIDEOS, ReplayMismatch, record_episodes
 
-        # A fresh env that renders and a fresh controller (a stochastic policy seeded again):
-        # the first episodes replay as they were evaluated; record_episodes checks that.
+        # A fresh env that renders and a fresh controller (a stochastic policy samples from
+        # the episode seed): the episodes replay as they were evaluated; record_episodes
+        # checks that.
         _, env, controller, _ = setup_controller(
             scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, seed,
             "rgb_array",

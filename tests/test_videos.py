@@ -110,6 +110,22 @@ def test_eval_record_keeps_the_numbers(tmp_path):
     check_gifs(recorded, 2)
 
 
+def test_stochastic_eval_samples_alike_in_any_worker_and_replays(tmp_path):
+    """Sampled actions come from each episode's seed: 1 worker and 2 workers write the same
+    bytes, the videos replay the sampled episodes, and the samples differ from the mean."""
+    args = ["eval", "--scenario", "navigation", "--policy", str(POLICY), "--episodes", "3"]
+    args += ["--set", "world.timeout_steps=40"]
+    one, two, mean = tmp_path / "one", tmp_path / "two", tmp_path / "mean"
+    assert run(*args, "--stochastic", "--out", one).exit_code == 0
+    result = run(*args, "--stochastic", "--workers", "2", "--record", "2", "--out", two)
+    assert result.exit_code == 0, result.output
+    for file in ("episodes.csv", "summary.json"):
+        assert (one / file).read_bytes() == (two / file).read_bytes(), file
+    check_gifs(two, 2)
+    assert run(*args, "--out", mean).exit_code == 0
+    assert (mean / "episodes.csv").read_bytes() != (one / "episodes.csv").read_bytes()
+
+
 @pytest.mark.parametrize(
     ("command", "message"),
     [
@@ -121,13 +137,8 @@ def test_eval_record_keeps_the_numbers(tmp_path):
         ),
         (["eval", "--scenario", "navigation", "--gamma", "0.3", "--record", "-2"], "'--record'"),
         (["eval", "--scenario", "navigation", "--gamma", "0.3", "--record", "1"], "needs --out"),
-        (
-            ["eval", "--scenario", "navigation", "--policy", str(POLICY), "--stochastic"]
-            + ["--workers", "2", "--record", "1", "--out", "unused"],
-            "needs --workers 1",
-        ),
     ],
-    ids=["grid", "sweep", "eval", "eval-no-out", "eval-stochastic-workers"],
+    ids=["grid", "sweep", "eval", "eval-no-out"],
 )
 def test_bad_record_is_refused(command, message, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

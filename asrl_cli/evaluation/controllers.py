@@ -42,11 +42,8 @@ def setup_controller(
     env = env_from_compiled(compiled, render_mode=render_mode)
     if policy is not None:
         env, controller = attach_policy(env, policy, deterministic=not stochastic)
+        # sampled actions draw from each episode's seed (PolicyController.reset)
         label = f"policy {policy}" + (" (stochastic)" if stochastic else "")
-        if stochastic:
-            import torch
-
-            torch.manual_seed(seed)  # sampled actions are reproducible too
     else:
         controller = BuiltinController(env)
         label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"

@@ -292,7 +292,7 @@ def record_episode(
         raise ValueError(f"fps must be > 0, got {fps}")
 
     obs, _ = env.reset(seed=seed, options=options)
-    controller.reset()
+    controller.reset(seed)
     scene = _scene(env)
     height, width = scene.shape[:2]
     trace = Trace()

@@ -20,7 +20,7 @@ import numpy as np
 
 
 class Controller(Protocol):
-    def reset(self) -> None: ...
+    def reset(self, seed: int | None = None) -> None: ...  # at each episode start
     def act(self, obs: np.ndarray) -> np.ndarray: ...
 
 
@@ -37,7 +37,7 @@ class BuiltinController:
         if self.heads.get("gamma"):
             raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
         pass
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -48,16 +48,29 @@ class BuiltinController:
 
 class PolicyController:
     """A trained policy (asrl_cli.rl.LoadedPolicy) as a controller; the env must carry the
-    policy's frame stack (LoadedPolicy.wrap_env)."""
+    policy's frame stack (LoadedPolicy.wrap_env). Sampled actions (deterministic=False) draw
+    from a generator seeded by the episode's seed: an episode then samples the same actions in
+    whichever worker or order it runs."""
 
     def __init__(self, policy, deterministic: bool = True):
         self.policy, self.deterministic = policy, deterministic
+        self._generator = None
 
-    def reset(self) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:
+        if self.deterministic:
+            return
+        import torch
+
+        self._generator = torch.Generator()
+        if seed is None:
+            self._generator.seed()  # nondeterministic, as an unseeded env
+        else:
+            self._generator.manual_seed(int(seed))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return self.policy.act(obs[None], deterministic=self.deterministic)[0]
+        return self.policy.act(
+            obs[None], deterministic=self.deterministic, generator=self._generator
+        )[0]
 
 
 def attach_policy(env: gym.Env, path, deterministic: bool = True):
@@ -104,7 +117,7 @@ def run_episode(
     env: gym.Env, controller: Controller, seed: int, index: int, options: dict | None = None
 ) -> EpisodeRecord:
     obs, info = env.reset(seed=seed, options=options)
-    controller.reset()
+    controller.reset(seed)
     total_r = total_c = 0.0
     length, infeasible, solves, fallbacks = 0, 0, 0, 0
     interventions, gammas, min_h = [], [], np.inf

@@ -179,10 +179,11 @@ class ActorCritic(nn.Module):
             mean = mean + torch.empty_like(mean).uniform_(-self.rpo_alpha, self.rpo_alpha)
         return mean, self.log_std()
 
-    def sample(self, obs: torch.Tensor) -> torch.Tensor:
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """A sampled (unclipped) action (B, A)."""
         mean, log_std = self.policy(obs)
-        return mean + log_std.exp() * torch.randn_like(mean)
+        noise = torch.randn(mean.shape, dtype=mean.dtype, generator=generator)
+        return mean + log_std.exp() * noise
 
     # --- critics ---
     def value(self, obs: torch.Tensor) -> torch.Tensor:

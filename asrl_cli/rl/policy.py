@@ -140,11 +140,17 @@ class LoadedPolicy:
 
     # --- inference ---
     @torch.inference_mode()
-    def act(self, obs_batch: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    def act(
+        self,
+        obs_batch: np.ndarray,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
         """Actions for a batch of frame-stacked observations.
 
         :param obs_batch: (B, obs_dim) raw observations (or one (obs_dim,) observation).
         :param deterministic: mean action (True) or a sample from the policy.
+        :param generator: the sample's noise source (default: torch's global RNG).
         :return: float32 actions (B, action_dim) (or (action_dim,)), clipped to [-1, 1].
         """
         obs = np.asarray(obs_batch, dtype=np.float64)
@@ -160,6 +166,6 @@ class LoadedPolicy:
         if deterministic:
             action = self.model.mean_action(x)
         else:
-            action = self.model.sample(x)
+            action = self.model.sample(x, generator)
         out = action.clamp(-1.0, 1.0).numpy().astype(np.float32)
         return out[0] if single else out
