@@ -274,7 +274,7 @@ def eval_cmd(
         raise ValueError("--record needs --out: the videos go to OUT/videos/")
     _check_backend(backend)
     compiled, env, controller, label = setup_controller(
-        scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, seed
+        scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal
     )
     seeds = episode_seeds(seed, episodes)
     options = {
@@ -293,7 +293,6 @@ def eval_cmd(
                 None if policy is None else str(policy),
                 stochastic,
                 nominal,
-                seed,
                 options,
             )
             records = run_parallel(
@@ -321,9 +320,8 @@ def eval_cmd(
         # the episode seed): the episodes replay as they were evaluated; record_episodes
         # checks that.
         _, env, controller, _ = setup_controller(
-            scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, seed,
-            "rgb_array",
-        )  # fmt: skip
+            scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, "rgb_array"
+        )
         wanted = records[:record]
         with _progress() as progress:
             task = progress.add_task("  videos", total=len(wanted))
@@ -362,7 +360,7 @@ def render(
     from asrl_cli.evaluation.runner import episode_seeds
 
     _, env, controller, label = setup_controller(
-        scenario, list(set_ or []), gamma, od_cbf, policy, False, nominal, seed, "rgb_array"
+        scenario, list(set_ or []), gamma, od_cbf, policy, False, nominal, "rgb_array"
     )
     summary = record_episode(env, controller, episode_seeds(seed, 1)[0], out)
     console.print(

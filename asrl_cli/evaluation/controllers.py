@@ -24,7 +24,6 @@ def setup_controller(
     policy: Path | None,
     stochastic: bool,
     nominal: str | None,
-    seed: int,
     render_mode: str | None = None,
 ):
     """The env and controller of eval/render: a fixed gamma, OD-CBF, or a trained policy."""

@@ -27,7 +27,6 @@ class EvalJob:
     policy: str | None
     stochastic: bool
     nominal: str | None
-    seed: int
     options: dict | None
 
 
@@ -44,7 +43,6 @@ def _run_chunk(job: EvalJob, seeds: list[int], first: int) -> list[EpisodeRecord
         Path(job.policy) if job.policy else None,
         job.stochastic,
         job.nominal,
-        job.seed,
     )
     try:
         records = run_episodes(env, controller, seeds, job.options)
