@@ -55,6 +55,9 @@ def test_config_rejects_typos_and_bad_values() -> None:
         TrainConfig(num_envs=0)
     with pytest.raises(ValueError, match="rollout_workers"):
         TrainConfig(rollout_workers=-1)
+    with pytest.raises(ValueError, match="rollout_workers=5 exceeds num_envs=4"):
+        TrainConfig(num_envs=4, rollout_workers=5)  # a worker without an env would idle
+    assert TrainConfig(num_envs=4, rollout_workers=4).rollout_workers == 4
 
 
 def test_removed_async_envs_key() -> None:

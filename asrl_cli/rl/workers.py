@@ -75,10 +75,12 @@ class RolloutWorkerError(RuntimeError):
 
 def resolve_workers(requested: int | str, num_envs: int) -> int:
     """Worker processes for ``training.rollout_workers``: 0 = in-process; ``"auto"`` =
-    ``min(num_envs, os.cpu_count())``; N = N (at most ``num_envs``: each needs an env)."""
+    ``min(num_envs, os.cpu_count())``; N = N (the config refuses N > ``num_envs``)."""
     if requested == "auto":
         return max(1, min(num_envs, os.cpu_count() or 1))
-    return min(int(requested), num_envs)
+    if int(requested) > num_envs:
+        raise ValueError(f"rollout_workers={requested} exceeds num_envs={num_envs}")
+    return int(requested)
 
 
 @contextlib.contextmanager

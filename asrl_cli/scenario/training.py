@@ -116,6 +116,11 @@ class TrainConfig(BaseModel):
                 f"minibatches={self.minibatches} exceeds the batch size num_envs * "
                 f"steps_per_env = {self.batch_size}"
             )
+        if isinstance(self.rollout_workers, int) and self.rollout_workers > self.num_envs:
+            raise ValueError(
+                f"rollout_workers={self.rollout_workers} exceeds num_envs={self.num_envs}: each "
+                "worker steps at least one env (use auto, or raise num_envs)"
+            )
         if self.lagrange_init > self.lagrange_max:
             raise ValueError("lagrange_init must not exceed lagrange_max")
         return self
