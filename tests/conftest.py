@@ -1,0 +1,21 @@
+"""Suite-wide guards."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _sigint_left_as_found(request):
+    """A test must leave SIGINT as Python installs it (handler and signal mask): a leaked
+    SIG_IGN or block once made the Ctrl-C tests of the trainer run forever in CI."""
+    yield
+    handler = signal.getsignal(signal.SIGINT)
+    blocked = signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    if handler is signal.default_int_handler and not blocked:
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # spare the following tests
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    pytest.fail(f"{request.node.nodeid} left SIGINT changed: handler {handler}, blocked {blocked}")
