@@ -270,3 +270,24 @@ def test_forkserver_workers_give_the_same_cells(tmp_path):
         assert (a.directory / "episodes.csv").read_bytes() == (
             b.directory / "episodes.csv"
         ).read_bytes()
+
+
+def test_cell_id_keys_on_the_episode_not_the_training_block(tmp_path):
+    """Cached cells survive edits that cannot change an episode (training keys, comments) and
+    not those that can (a world key)."""
+    from asrl_cli.evaluation.cells import Cell, cell_id
+
+    shipped = Path(__file__).resolve().parents[1] / "scenarios"
+    base = (shipped / "navigation.yaml").read_text()
+    shutil.copytree(shipped / "base", tmp_path / "base")
+
+    def id_of(text: str) -> str:
+        path = tmp_path / "navigation.yaml"
+        path.write_text(text)
+        return cell_id(Cell(str(path), {"kind": "fixed", "gamma": 0.5}, episodes=3))
+
+    original = id_of(base)
+    edited = base.replace("rpo_alpha: 0.5", "rpo_alpha: 0.25  # a training edit")
+    assert edited != base and id_of(edited) == original
+    assert id_of("# a comment\n" + base) == original
+    assert id_of(base + "world: {timeout_steps: 77}\n") != original

@@ -6,9 +6,11 @@ and a number of episodes whose seeds come from the cell seed (`episode_seeds`). 
 depends on nothing else, so it is the same whichever worker runs it and in whichever order.
 
 Results live in `OUT/cells/<cell_id>/episodes.csv` and `summary.json`. The id hashes the cell's
-content - the merged scenario text after every override (its sha256), the controller, the
-policy file's bytes, the episode count and seed - not the spelling of the scenario path, so
-`navigation` and `scenarios/navigation.yaml` share results. A cell directory appears complete or
+content - the validated scenario after every override without its `training:` block, the
+controller, the policy file's bytes, the episode count and seed - not the spelling of the
+scenario path, so `navigation` and `scenarios/navigation.yaml` share results, and editing a
+training hyperparameter or a comment keeps them. A track file is named, not hashed: edit a
+track and give the grid a new OUT. A cell directory appears complete or
 not at all (written aside, then renamed), and complete cells are never run again: an interrupted
 grid reruns only its missing cells.
 
@@ -131,12 +133,12 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def scenario_sha256(scenario: str, overrides: Sequence[str] = ()) -> str:
-    """sha256 of the merged scenario text after the overrides: what
-    `compile_file(...).loaded.sha256` reports, without compiling. Raises ScenarioError."""
+def episode_sha256(scenario: str, overrides: Sequence[str] = ()) -> str:
+    """sha256 of what decides the scenario's episodes after the overrides (see
+    `LoadedScenario.episode_sha256`), without compiling. Raises ScenarioError."""
     from asrl_cli.scenario.registry import load_scenario
 
-    return load_scenario(scenario, overrides).sha256
+    return load_scenario(scenario, overrides).episode_sha256
 
 
 def cell_id(cell: Cell, _memo: dict[tuple, str] | None = None) -> str:
@@ -158,9 +160,9 @@ def cell_id(cell: Cell, _memo: dict[tuple, str] | None = None) -> str:
     setting = setting_overrides(cell)
     key = ("scenario", cell.scenario, *setting)
     if key not in memo:
-        memo[key] = scenario_sha256(cell.scenario, setting)
+        memo[key] = episode_sha256(cell.scenario, setting)
     payload = {
-        "scenario_sha256": memo[key],
+        "episode_sha256": memo[key],
         "overrides": list(cell.overrides),
         "nominal": cell.nominal,
         "controller": controller,

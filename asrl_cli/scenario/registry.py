@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +62,15 @@ class LoadedScenario:
     @property
     def sha256(self) -> str:
         return hashlib.sha256(self.doc.text.encode()).hexdigest()
+
+    @property
+    def episode_sha256(self) -> str:
+        """sha256 of what decides an episode: the validated scenario without its `training:`
+        block (no training key changes an episode), in a canonical form, so comments, key
+        order and spelled-out defaults do not count either. Cached results key on it."""
+        data = self.spec.model_dump(mode="json", exclude={"training"})
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
 
 
 def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> LoadedScenario:
