@@ -426,3 +426,47 @@ def test_exact_small_qp_path_equals_osqp():
             assert want.infeasible and got.infeasible
             np.testing.assert_allclose(got.u, want.u, atol=1e-9)
     assert exact_solves > 30 and osqp_solves > 10
+
+
+@pytest.mark.parametrize("mode", ["fixed", "optimal_decay"])
+def test_slacks_are_only_used_where_no_input_meets_the_rows(mode):
+    """On racing-scaled QPs (a in +-9.51, beta in +-0.22) with a cheap slack (100), osqp's
+    answer to a problem some input satisfies has zero slack and, at fixed gamma, is the
+    exact projection; a soft solve would trade violations for input cost here."""
+    rng = np.random.default_rng(1)
+    lo, hi = np.array([-9.51, -0.22]), np.array([9.51, 0.22])
+    m = 4
+    make = lambda kind: SafetyFilter(  # noqa: E731
+        2,
+        np.zeros(m, int),
+        1,
+        mode=kind,
+        gamma_range=(0.01, 1.0),
+        decay_penalty=1e8,  # OD-CBF's gamma pinned to the nominal: the same feasible set
+        slack_penalty=100.0,
+        policy="slack",
+    )
+    exact, osqp_filter = make("fixed"), make(mode)
+    osqp_filter._exact = None
+    for f in (exact, osqp_filter):
+        f.set_input_bounds(lo, hi)
+    compared, relaxed = 0, 0
+    for _ in range(300):
+        u_nom = rng.uniform(lo * 1.2, hi * 1.2)
+        g = np.column_stack([rng.normal(0, 0.02, m), rng.normal(0, 1.0, m)])
+        h, active = rng.uniform(0, 1, m), np.ones(m, bool)
+        h_next = rng.uniform(-0.3, 0.5, m) + g @ np.clip(u_nom, lo, hi)
+        gamma = np.array([0.5])
+        want = exact.solve(u_nom, h, h_next, g, active, gamma)
+        if want.status != EXACT:
+            continue  # no input meets every row: slacks are the point
+        got = osqp_filter.solve(u_nom, h, h_next, g, active, gamma)
+        if got.status != "solved":
+            continue  # osqp gave up (max_iter) on an ill-posed draw
+        compared += 1
+        if got.infeasible:  # osqp's infeasibility test can fire on a sliver of a feasible set
+            relaxed += 1
+            continue
+        assert got.slack.max() <= 1e-6
+        assert np.all(np.abs(got.u - want.u) <= 1e-3 * (hi - lo)), (got.u, want.u)
+    assert compared > 25 and relaxed <= 0.05 * compared  # one soft solve: 14 of 35

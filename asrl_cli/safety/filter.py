@@ -12,6 +12,14 @@ and the row becomes grad_r u + h_r g + s_r >= h_r - (h_next_r - grad_r u_nom): l
 because h_r is known. The QP variable is d = sigma (g - g_nom) with sigma = sqrt(max(p, 1)),
 so p (g - g_nom)^2 has unit curvature in d whatever the penalty: a large p otherwise leaves
 ADMM badly conditioned and stopping at visibly suboptimal points.
+
+Slacks only buy what no input can do: a problem is first solved with every slack held at 0
+(enumeration for 1-2 inputs and fixed gamma, else osqp), and only if that fails with the
+slacks priced at rho. Measured on the racing QP (OD-CBF at gamma 0.5, 20 seeded races, the
+built-in controller): one soft solve, collisions 0.75 and 18 % of steps infeasible; hard
+first alone, 0.40 and 7 %; hard first with osqp's inputs scaled to their ranges
+(set_input_bounds) and a cold restart after a failed hard run, 0.15 and 1.5 % (S-CBF on the
+same seeds: 0.25 and 0.6 %).
 """
 
 from __future__ import annotations
@@ -140,6 +148,11 @@ class SafetyFilter:
         self.sigma = float(np.sqrt(max(self.decay_penalty, 1.0)))
         d_curv = 2 * self.decay_penalty / self.sigma**2
         p_diag = np.concatenate([2 * self.w, np.full(ng, d_curv), np.zeros(nr)])
+        # P's structure is its nonzero diagonal; the inputs' entries follow the input scaling.
+        diag = np.flatnonzero(p_diag)
+        p_matrix = sp.csc_matrix((p_diag[diag], (diag, diag)), shape=(nz, nz))
+        self._p_values = p_matrix.data.copy()  # the first nu belong to the inputs (w > 0)
+        self._scale = np.ones(nu)  # osqp's input variables are u / scale (set_input_bounds)
         # Barrier rows: dense in u, one entry for the row's gamma variable, one for its slack.
         rows, cols = [], []
         for r in range(nr):
@@ -150,6 +163,7 @@ class SafetyFilter:
             rows.append(base + i)
             cols.append(i)
         self.n_con = nr + nz
+        self._zero_x, self._zero_y = np.zeros(nz), np.zeros(self.n_con)  # a cold start
         # Build with markers 1..T so the CSC data array tells which triplet each entry is:
         # values listed in triplet order are then scattered with one fancy index per update.
         marker = np.arange(1, len(rows) + 1, dtype=float)
@@ -168,7 +182,7 @@ class SafetyFilter:
         self._u_lo, self._u_hi = np.full(nu, -np.inf), np.full(nu, np.inf)
         self.solver = osqp.OSQP()
         self.solver.setup(
-            sp.diags(p_diag, format="csc"),
+            p_matrix,
             q,
             a,
             self._lower,
@@ -214,16 +228,25 @@ class SafetyFilter:
 
     def reset(self) -> None:
         """Forget the warm start, so an episode's solutions do not depend on the previous one."""
-        self.solver.warm_start(x=np.zeros(self.nu + self.n_gvars + self.nr), y=np.zeros(self.n_con))
+        self.solver.warm_start(x=self._zero_x, y=self._zero_y)
         self.solver.update_settings(rho=self.rho)  # adaptive rho drifts within an episode
 
     def set_input_bounds(self, u_lo: np.ndarray, u_hi: np.ndarray) -> None:
-        """Input bounds may differ per episode (sampled params); set them at reset."""
+        """Input bounds may differ per episode (sampled params); set them at reset.
+
+        osqp solves for u / scale, scale the half-range of each bounded input, so that inputs
+        as unlike as a racing car's (a in +-9.51 m/s^2, beta in +-0.22 rad) are alike to ADMM:
+        its own scaling is computed once at set-up, from placeholder values."""
         s = slice(self.nr, self.nr + self.nu)
         self._lower[s] = np.maximum(u_lo, -OSQP_INFTY)
         self._upper[s] = np.minimum(u_hi, OSQP_INFTY)
         self._u_lo, self._u_hi = self._lower[s].copy(), self._upper[s].copy()
-        self.solver.update(l=self._lower, u=self._upper)
+        half = 0.5 * (self._u_hi - self._u_lo)
+        self._scale = np.where((half > 1e-9) & (half < 1e9), half, 1.0)
+        self._lower[s] = self._u_lo / self._scale
+        self._upper[s] = self._u_hi / self._scale
+        self._p_values[: self.nu] = 2 * self.w * self._scale**2
+        self.solver.update(l=self._lower, u=self._upper, Px=self._p_values)
         if self.stage is not None:
             self.stage.lo[:], self.stage.hi[:] = self._u_lo, self._u_hi
 
@@ -270,8 +293,9 @@ class SafetyFilter:
         inv = 1.0 / norm
         h_s, offset = h * inv, offset * inv
         # Barrier triplets come first, row by row: [grad (nu), h (OD-CBF only), 1 (slack)].
+        g_unit = grad * inv[:, None]
         block = self._barrier_block
-        block[:, :nu] = grad * inv[:, None]
+        block[:, :nu] = g_unit * self._scale  # columns of osqp's variables u / scale
         lower = self._lower
         rhs = (1.0 - gamma[self.row_group]) * h_s - offset
         lower[:nr] = np.where(active, rhs, -OSQP_INFTY)
@@ -282,16 +306,21 @@ class SafetyFilter:
             box = slice(nr + nu, nr + nu + ng)
             lower[box] = self.sigma * (lo - gamma)
             upper[box] = self.sigma * (hi - gamma)
+        q = self._q
+        q[:nu] = -2 * self.w * u_nom * self._scale
         if self._exact is not None:
-            exact = self._solve_exact(u_nom, block[:, :nu], rhs, on, gamma, h)
+            exact = self._solve_exact(u_nom, g_unit, rhs, on, gamma, h)
             if exact is not None:
                 return exact
-        q = self._q
-        q[:nu] = -2 * self.w * u_nom
-        z, status_val, status, iterations, solve_us = self._solve(q, lower, upper)
+            z = None  # no input meets every row: straight to the slacks
+        else:
+            z, status_val, status, iterations, solve_us = self._solve_hard(q, lower, upper)
+        if z is None:
+            z, status_val, status, iterations, spent = self._solve(q, lower, upper)
+            solve_us = spent if self._exact is not None else solve_us + spent
         ok = status_val in SOLVED and z is not None and np.isfinite(z.sum())
         if ok:
-            u_qp = np.minimum(np.maximum(z[:nu], u_lo), u_hi)
+            u_qp = np.minimum(np.maximum(z[:nu] * self._scale, u_lo), u_hi)
             slack = np.maximum(z[nu + ng :], 0.0) * norm * on
             g_used = gamma + z[nu : nu + ng] / self.sigma if ng else gamma
             infeasible = bool((slack > self.slack_tol * norm).any())
@@ -456,6 +485,22 @@ class SafetyFilter:
             h=h * active,
             active=active,
         )
+
+    def _solve_hard(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+        """The QP with every slack held at 0, as the exact path solves it: slacks are for rows
+        that no input meets, not a price at which rows that can be met are traded for input
+        cost. Returns _solve's tuple, with z None unless osqp solved it."""
+        slacks = slice(self.nr + self.nu + self.n_gvars, self.n_con)
+        upper[slacks] = 0.0
+        try:
+            z, status_val, status, iterations, solve_us = self._solve(q, lower, upper)
+        finally:
+            upper[slacks] = OSQP_INFTY
+        solved = status_val == osqp.SolverStatus.OSQP_SOLVED and z is not None
+        if not solved:  # a failed run leaves diverged iterates and rho: start afresh
+            self.solver.warm_start(x=self._zero_x, y=self._zero_y)
+            self.solver.update_settings(rho=self.rho)
+        return (z if solved else None), status_val, status, iterations, solve_us
 
     def _solve(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         """Update and solve. osqp's compiled solver object is called directly when present:
