@@ -103,3 +103,27 @@ def test_episode_does_not_depend_on_earlier_episodes():
     for s in (1, 2, 3):
         episode(s)
     np.testing.assert_array_equal(first, episode(5))
+
+
+def test_residual_waypoint_zero_action_is_the_builtin_waypoint():
+    """With waypoint_residual a zero action drives as the built-in waypoint towards the goal
+    (one decision per simulation step, where both aim alike), and an action shifts it."""
+    over = {"world.frame_skip": 1, "safety.class_k.gamma": "fixed", "safety.class_k.value": 0.5}
+    plain = asrl_cli.make("navigation_e2e", **over)
+    residual = asrl_cli.make(
+        "navigation_e2e", **over, **{"agents.ego.nominal.waypoint_residual": True}
+    )
+    obs_p, _ = plain.reset(seed=5)
+    obs_r, _ = residual.reset(seed=5)
+    np.testing.assert_array_equal(residual.unwrapped.builtin_action(), np.zeros(2))
+    for _ in range(40):
+        obs_p, r_p, *_ = plain.step(plain.unwrapped.builtin_action())  # float64: no rounding
+        obs_r, r_r, *_ = residual.step(np.zeros(2, dtype=np.float32))
+        np.testing.assert_allclose(obs_r, obs_p, atol=1e-9)
+        assert r_r == pytest.approx(r_p, abs=1e-12)
+    inner = residual.unwrapped
+    p0, towards_goal = inner.ep.x[0, :2].copy(), inner._goal_waypoint()
+    correction = np.array([0.5, -0.75])
+    residual.step(correction.astype(np.float32))  # the correction is added, then clipped
+    expected = p0 + np.clip(towards_goal + correction, -1.0, 1.0) * 1.0  # box 1 m
+    np.testing.assert_allclose(inner.ep.target[0, :2], expected, atol=1e-12)

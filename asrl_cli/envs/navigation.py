@@ -278,10 +278,18 @@ class NavigationEnv(gym.Env):
         return self.ep.n
 
     def builtin_action(self) -> np.ndarray:
-        """End-to-end action of the built-in controller: the waypoint towards the goal."""
+        """End-to-end action of the built-in controller: the waypoint towards the goal (zero
+        when the action is a residual on that waypoint)."""
+        if self.compiled.spec.agents.ego.nominal.waypoint_residual:
+            return np.zeros(2)
+        return self._goal_waypoint()
+
+    def _goal_waypoint(self) -> np.ndarray:
+        """The waypoint offset (in box units) towards the goal, at most one box unit away."""
         to_goal = self.ep.goals[0] - self.ep.x[0, self._p]
         dist = float(np.linalg.norm(to_goal))
-        return np.clip(to_goal / max(dist, 1e-9) * min(1.0, dist), -1.0, 1.0)
+        box = self.compiled.spec.agents.ego.nominal.waypoint_range_m
+        return np.clip(to_goal / max(dist, 1e-9) * min(1.0, dist / box), -1.0, 1.0)
 
     @property
     def elapsed_s(self) -> float:
@@ -321,8 +329,10 @@ class NavigationEnv(gym.Env):
         """MPC inputs of every robot (work.u_nom), before any safety filter."""
         ep, w = self.ep, self.work
         if waypoint is not None:
-            rng = self.compiled.spec.agents.ego.nominal.waypoint_range_m
-            ep.target[0, self._p] = ep.x[0, self._p] + waypoint * rng
+            nominal = self.compiled.spec.agents.ego.nominal
+            if nominal.waypoint_residual:
+                waypoint = np.clip(self._goal_waypoint() + waypoint, -1.0, 1.0)
+            ep.target[0, self._p] = ep.x[0, self._p] + waypoint * nominal.waypoint_range_m
         for role, (x, target, theta, out) in w.mpc_views.items():
             q, r = self._mpc_weights[role]
             self._mpc[role].batch(x, target, theta, q, r, out=[out])

@@ -242,6 +242,13 @@ class Nominal(Strict):
     )
     input_weight: float = Field(0.02, gt=0, description="R = input_weight * I (paper appendix).")
     waypoint_range_m: float = Field(1.0, gt=0, description="Waypoint box half-size (notes 2.5).")
+    waypoint_residual: bool = Field(
+        False,
+        description="waypoint target: the action is added to the built-in waypoint (towards "
+        "the goal, at most waypoint_range_m away) and the sum clipped to the box, so a zero "
+        "action drives to the goal and the policy learns corrections. False: the action is the "
+        "offset itself, as in the authors' code (notes 2.5).",
+    )
 
 
 class AgentSafety(Strict):
