@@ -473,6 +473,9 @@ def bench(
     agents: Annotated[str, typer.Option(help="Comma-separated robot counts.")] = "3,5,7,10",
     steps: Annotated[int, typer.Option(min=10, help="RL steps per robot count.")] = 300,
     gamma: float = 0.5,
+    od_cbf: Annotated[
+        bool, typer.Option("--od-cbf", help="OD-CBF with --gamma as its nominal value.")
+    ] = False,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print machine-readable figures.")
     ] = False,
@@ -482,12 +485,13 @@ def bench(
     from asrl_cli.evaluation.bench import bench_scenario
 
     counts = [int(a) for a in agents.split(",") if a.strip()]
-    rows = bench_scenario(scenario, counts, steps, gamma, set_ or [])
+    rows = bench_scenario(scenario, counts, steps, gamma, set_ or [], od_cbf)
     if as_json:
         main_row = next((r for r in rows if r["n_agents"] == 5), rows[0])
         sys.stdout.write(json.dumps({**main_row, "per_agent_count": rows}, indent=2) + "\n")
         return
-    t = Table(title=f"asrl bench {scenario} (gamma {gamma})")
+    label = f"OD-CBF, nominal gamma {gamma}" if od_cbf else f"gamma {gamma}"
+    t = Table(title=f"asrl bench {scenario} ({label})")
     for col in (
         "n_agents",
         "rl_step_ms_median",

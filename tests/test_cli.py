@@ -120,10 +120,13 @@ def test_unknown_scenario_name_lists_shipped():
     assert "navigation_e2e" in result.output
 
 
-def test_bench_json_figures():
-    result = run("bench", "navigation", "--agents", "3,5", "--steps", "10", "--json")
+@pytest.mark.parametrize("mode", ["fixed", "optimal_decay"])
+def test_bench_json_figures(mode):
+    args = ["bench", "navigation", "--agents", "3,5", "--steps", "10", "--json"]
+    result = run(*args, *(["--od-cbf"] if mode == "optimal_decay" else []))
     assert result.exit_code == 0, result.output
     figures = json.loads(result.stdout)
+    assert figures["class_k"] == mode
     for key in (
         "rl_step_ms_median",
         "env_step_ms_median",

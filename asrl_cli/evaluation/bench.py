@@ -20,14 +20,21 @@ def decisions_per_rl_step(env) -> int:
 
 
 def bench_scenario(
-    scenario: str, counts: Sequence[int], steps: int, gamma: float, overrides: Sequence[str] = ()
+    scenario: str,
+    counts: Sequence[int],
+    steps: int,
+    gamma: float,
+    overrides: Sequence[str] = (),
+    od_cbf: bool = False,
 ) -> list[dict]:
-    """Time `steps` RL steps per robot count with a fixed-gamma controller.
+    """Time `steps` RL steps per robot count with a fixed-gamma controller (S-CBF, or OD-CBF
+    with `gamma` as its nominal value).
 
     The scenario keeps its own max_agents (QP rows, observation size) where the count fits,
     and is widened to the count where it does not. Also counts how often the ego's barrier is
     negative: the other robots do not move as the filter predicts (zero input)."""
-    over = [*overrides, "safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
+    mode = "optimal_decay" if od_cbf else "fixed"
+    over = [*overrides, f"safety.class_k.gamma={mode}", f"safety.class_k.value={gamma}"]
     base = compile_file(scenario, over)
     racing = base.spec.world.kind == "racing"
     capacity = base.max_opponents + 1 if racing else base.max_agents
@@ -68,6 +75,7 @@ def bench_scenario(
         rows.append(
             {
                 "n_agents": n,
+                "class_k": mode,
                 "rl_step_ms_median": float(np.median(rl)),
                 "rl_step_ms_p95": float(np.percentile(rl, 95)),
                 # navigation: one simulation step; racing: one control step (2 simulation steps)
