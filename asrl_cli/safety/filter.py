@@ -43,9 +43,10 @@ NOMINAL_SAFE = "nominal safe"  # status when the nominal input met every row: no
 EXACT = "solved exact"  # status of a feasible QP solved by exact enumeration (1-2 inputs)
 # The enumeration costs O(rows^3): measured 5.8 us at 4 rows, 12 us at 6, 26 us at 10, 64 us at
 # 12 (`benchmarks/bench_small_qp.py`). It is used up to 12 rows (10 opponents and 2 walls) even
-# where osqp would be as fast, because on the racing QP (a in +-9.51 m/s^2, beta in +-0.22 rad)
-# osqp at eps 1e-5 is not accurate enough: with osqp alone the built-in racing controller at
-# gamma 0.5 collides in 26 of 30 seeded episodes, with the exact path in 9.
+# where osqp would be as fast: osqp's infeasibility test fires on some feasible racing QPs, which
+# then get slacks. Built-in racing controller at gamma 0.5, 30 seeded races: with osqp alone
+# (hard first, see the module docstring) 9 collisions and 357 infeasible steps, with the exact
+# path 9 and 127. (With osqp's single soft solve it was 26 collisions.)
 EXACT_MAX_ROWS = 12
 
 
