@@ -470,3 +470,41 @@ def test_slacks_are_only_used_where_no_input_meets_the_rows(mode):
         assert got.slack.max() <= 1e-6
         assert np.all(np.abs(got.u - want.u) <= 1e-3 * (hi - lo)), (got.u, want.u)
     assert compared > 25 and relaxed <= 0.05 * compared  # one soft solve: 14 of 35
+
+
+def test_an_early_stopped_osqp_iterate_is_kept_only_where_it_meets_the_rows():
+    """With osqp cut short (max_iter 30), a hard solve that stopped early is used where its
+    iterate meets every row, and such an input meets the CBF rows; others go to the slacks."""
+    rng = np.random.default_rng(4)
+    lo, hi = np.array([-9.51, -0.22]), np.array([9.51, 0.22])
+    m = 4
+    f = SafetyFilter(
+        2,
+        np.zeros(m, int),
+        1,
+        mode="fixed",
+        gamma_range=(0.01, 1.0),
+        decay_penalty=0.0,
+        slack_penalty=100.0,
+        policy="slack",
+        max_iter=30,
+    )
+    f._exact = None
+    f.set_input_bounds(lo, hi)
+    kept = 0
+    for _ in range(300):
+        u_nom = rng.uniform(lo * 1.2, hi * 1.2)
+        g = np.column_stack([rng.normal(0, 0.02, m), rng.normal(0, 1.0, m)])
+        h, active = rng.uniform(0, 1, m), np.ones(m, bool)
+        h_next = rng.uniform(-0.3, 1.0, m) + g @ np.clip(u_nom, lo, hi)
+        gamma = np.array([0.5])
+        res = f.solve(u_nom, h, h_next, g, active, gamma)
+        if "iterate meets the rows" not in res.status:
+            continue
+        kept += 1
+        assert not res.infeasible and res.slack.max() == 0.0
+        offset = h_next - g @ np.clip(u_nom, lo, hi)
+        margin = (offset + g @ res.u - 0.5 * h) / np.linalg.norm(g, axis=1)
+        assert margin.min() >= -10 * f.slack_tol
+        assert np.all((res.u >= lo) & (res.u <= hi))
+    assert kept > 10

@@ -45,7 +45,7 @@ EXACT = "solved exact"  # status of a feasible QP solved by exact enumeration (1
 # 12 (`benchmarks/bench_small_qp.py`). It is used up to 12 rows (10 opponents and 2 walls) even
 # where osqp would be as fast: osqp's infeasibility test fires on some feasible racing QPs, which
 # then get slacks. Built-in racing controller at gamma 0.5, 30 seeded races: with osqp alone
-# (hard first, see the module docstring) 9 collisions and 357 infeasible steps, with the exact
+# (hard first, see the module docstring) 9 collisions and 158 infeasible steps, with the exact
 # path 9 and 127. (With osqp's single soft solve it was 26 collisions.)
 EXACT_MAX_ROWS = 12
 
@@ -323,7 +323,9 @@ class SafetyFilter:
         if ok:
             u_qp = np.minimum(np.maximum(z[:nu] * self._scale, u_lo), u_hi)
             slack = np.maximum(z[nu + ng :], 0.0) * norm * on
-            g_used = gamma + z[nu : nu + ng] / self.sigma if ng else gamma
+            g_used = (
+                np.clip(gamma + z[nu : nu + ng] / self.sigma, *self.gamma_range) if ng else gamma
+            )
             infeasible = bool((slack > self.slack_tol * norm).any())
         else:
             u_qp, slack, g_used, infeasible = u_ref, np.zeros(nr), gamma, True
@@ -490,18 +492,50 @@ class SafetyFilter:
     def _solve_hard(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         """The QP with every slack held at 0, as the exact path solves it: slacks are for rows
         that no input meets, not a price at which rows that can be met are traded for input
-        cost. Returns _solve's tuple, with z None unless osqp solved it."""
+        cost. Returns _solve's tuple, with z None unless osqp solved it or stopped at an
+        iterate that meets every row."""
         slacks = slice(self.nr + self.nu + self.n_gvars, self.n_con)
         upper[slacks] = 0.0
         try:
             z, status_val, status, iterations, solve_us = self._solve(q, lower, upper)
         finally:
             upper[slacks] = OSQP_INFTY
-        solved = status_val == osqp.SolverStatus.OSQP_SOLVED and z is not None
-        if not solved:  # a failed run leaves diverged iterates and rho: start afresh
+        if z is None or not np.isfinite(z.sum()):
+            z = None
+        elif status_val != osqp.SolverStatus.OSQP_SOLVED:
+            # Stopped early (max_iter, inaccurate) or declared infeasible: its iterate still
+            # counts where it meets every row. Racing, osqp alone, 10 races: 132 of 13,459
+            # hard solves did not converge, 92 of them at iterates that meet the rows.
+            if self._meets_rows(z, lower):
+                status = f"{status} (iterate meets the rows)"
+                status_val = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+            else:
+                z = None
+        if z is not None:
+            z = z.copy()
+            z[self.nu + self.n_gvars :] = 0.0  # held at 0 (ADMM leaves them at ~eps)
+        if status_val != osqp.SolverStatus.OSQP_SOLVED:
+            # a run that did not converge leaves diverged iterates and rho: start afresh
             self.solver.warm_start(x=self._zero_x, y=self._zero_y)
             self.solver.update_settings(rho=self.rho)
-        return (z if solved else None), status_val, status, iterations, solve_us
+        return z, status_val, status, iterations, solve_us
+
+    def _meets_rows(self, z: np.ndarray, lower: np.ndarray) -> bool:
+        """Whether an osqp iterate meets every active barrier row (within slack_tol, in input
+        units: the rows have unit gradient norm) with its inputs clipped into their box."""
+        nu, nr = self.nu, self.nr
+        block = self._barrier_block
+        v = np.clip(z[:nu], self._lower[nr : nr + nu], self._upper[nr : nr + nu])
+        value = block[:, :nu] @ v
+        if self.n_gvars:
+            lo, hi = (
+                lower[nr + nu : nr + nu + self.n_gvars],
+                self._upper[nr + nu : nr + nu + self.n_gvars],
+            )
+            value = (
+                value + block[:, nu] * np.clip(z[nu : nu + self.n_gvars], lo, hi)[self.row_group]
+            )
+        return bool(np.all(value >= lower[:nr] - self.slack_tol))
 
     def _solve(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         """Update and solve. osqp's compiled solver object is called directly when present:
