@@ -291,3 +291,60 @@ def test_cell_id_keys_on_the_episode_not_the_training_block(tmp_path):
     assert edited != base and id_of(edited) == original
     assert id_of("# a comment\n" + base) == original
     assert id_of(base + "world: {timeout_steps: 77}\n") != original
+
+
+def _spawned_children(pid: int) -> list[int]:
+    """Live multiprocessing workers (spawn_main) whose parent is `pid`."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z" and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs Linux /proc")
+def test_a_killed_grid_leaves_no_worker_running(tmp_path):
+    """kill -9 of `asrl grid` takes its pool workers with it (they would otherwise go on
+    computing cells that nobody collects, and writing them)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = [sys.executable, "-m", "asrl_cli.cli", "grid", "navigation", "--gammas", "2"]
+    args += ["--episodes", "400", "--workers", "2", "--out", str(tmp_path / "g")]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline, workers = time.monotonic() + 120, []
+        while len(workers) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            workers = _spawned_children(proc.pid)
+        assert len(workers) == 2, "the grid did not start its workers"
+        time.sleep(1.0)  # past the workers' start-up
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers)
+    finally:
+        proc.kill()
+        for w in _spawned_children(1) + _spawned_children(proc.pid):
+            if w in workers:
+                os.kill(w, signal.SIGKILL)  # a failed test leaves no orphan either

@@ -42,6 +42,7 @@ from typing import Any
 
 from rich.progress import Progress
 
+from asrl_cli.child_process import die_with_parent
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.runner import (
     EpisodeRecord,
@@ -326,8 +327,9 @@ def execute_cell(
 _episode_queue: Any = None  # the worker's end of the progress queue: "episodes" | "videos"
 
 
-def _init_worker(episode_queue: Any) -> None:
+def _init_worker(episode_queue: Any, parent_pid: int) -> None:
     global _episode_queue
+    die_with_parent(parent_pid)  # a killed grid leaves no worker running its cells
     _episode_queue = episode_queue
     # Ctrl-C is the parent's to handle: it stops the workers (see _stop), so a worker never
     # half-handles an interrupt and then takes the next cell from the queue.
@@ -533,7 +535,7 @@ def _run_pool(
         max_workers=min(workers, len(todo)),
         mp_context=ctx,
         initializer=_init_worker,
-        initargs=(episode_queue,),
+        initargs=(episode_queue, os.getpid()),
     )
     try:
         futures: dict[Future, str] = {

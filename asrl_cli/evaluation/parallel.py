@@ -9,9 +9,11 @@ with `--backend ray`, as Ray tasks."""
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
+from asrl_cli.child_process import die_with_parent
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.runner import EpisodeRecord, run_episodes
 
@@ -70,7 +72,12 @@ def run_parallel(
     if Backend(backend) is Backend.ray:
         return _run_ray(job, chunks, workers, on_done)
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch/casadi
-    with ProcessPoolExecutor(max_workers=len(chunks), mp_context=ctx) as pool:
+    with ProcessPoolExecutor(
+        max_workers=len(chunks),
+        mp_context=ctx,
+        initializer=die_with_parent,  # a killed eval leaves no worker behind
+        initargs=(os.getpid(),),
+    ) as pool:
         futures = [pool.submit(_run_chunk, job, part, first) for part, first in chunks]
         records: list[EpisodeRecord] = []
         for future in futures:

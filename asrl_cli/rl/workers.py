@@ -35,12 +35,10 @@ terminates them) and, on Linux, receive SIGTERM if the trainer process dies.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import multiprocessing as mp
 import os
 import pickle
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -51,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from asrl_cli.child_process import die_with_parent
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.frame_stack import FrameStack
 from asrl_cli.rl.model import ActorCritic, RolloutPolicy
@@ -96,19 +95,6 @@ def _sigint_blocked() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Linux: SIGTERM this process when the trainer dies (no orphans after a kill -9)."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # pragma: no cover - no prctl
-        return
-    if os.getppid() != parent_pid:  # the trainer died before prctl took effect
-        os._exit(1)
-
-
 def _worker(
     conn: Connection,
     index: int,
@@ -126,7 +112,7 @@ def _worker(
     """A worker process: build the share's envs and the network, then serve ``collect``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the trainer
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     torch.set_num_threads(1)
     runner: EnvRunner | None = None
     try:
