@@ -327,7 +327,7 @@ def execute_cell(
 _episode_queue: Any = None  # the worker's end of the progress queue: "episodes" | "videos"
 
 
-def _init_worker(episode_queue: Any, parent_pid: int) -> None:
+def _init_worker(episode_queue: Any, parent_pid: int | None) -> None:
     global _episode_queue
     die_with_parent(parent_pid)  # a killed grid leaves no worker running its cells
     _episode_queue = episode_queue
@@ -535,7 +535,8 @@ def _run_pool(
         max_workers=min(workers, len(todo)),
         mp_context=ctx,
         initializer=_init_worker,
-        initargs=(episode_queue, os.getpid()),
+        # a forkserver's children are its own, not ours: they die with it (it dies with us)
+        initargs=(episode_queue, None if start_method == "forkserver" else os.getpid()),
     )
     try:
         futures: dict[Future, str] = {
