@@ -175,6 +175,8 @@ class _Payload:
         return (os.system, (f"touch {self.marker}",))
 
 
+# torch notes the crafted file's pickle protocol before refusing it: expected here.
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol:UserWarning")
 def test_malicious_policy_file_is_refused(tmp_path):
     marker = tmp_path / "pwned"
     payload = _Payload()
