@@ -166,6 +166,12 @@ CORPUS = {
         "",
     ),
     "missing_extends": ("asrl: 1\nextends: nowhere/base.yaml\nname: x\n", 2, None, "not found"),
+    "residual_without_waypoint": (
+        HEADER + "agents:\n  ego:\n    nominal: {waypoint_residual: true}\n",
+        6,
+        None,
+        "needs target: waypoint",
+    ),
 }
 
 

@@ -250,6 +250,15 @@ class Nominal(Strict):
         "offset itself, as in the authors' code (notes 2.5).",
     )
 
+    @model_validator(mode="after")
+    def _residual_needs_waypoint(self) -> Nominal:
+        if self.waypoint_residual and self.target != "waypoint":
+            raise ValueError(
+                "waypoint_residual corrects the policy's waypoint: it needs target: waypoint "
+                f"(here target: {self.target})"
+            )
+        return self
+
 
 class AgentSafety(Strict):
     """Which barriers an agent enforces, and with which parameters."""
