@@ -428,34 +428,50 @@ def test_exact_small_qp_path_equals_osqp():
     assert exact_solves > 30 and osqp_solves > 10
 
 
+def _small_filter(rows: int, **settings) -> SafetyFilter:
+    """A 2-input filter, one gamma group, fixed gamma and a cheap slack unless overridden."""
+    base = {
+        "mode": "fixed",
+        "gamma_range": (0.01, 1.0),
+        "decay_penalty": 0.0,
+        "slack_penalty": 100.0,
+        "policy": "slack",
+    }
+    return SafetyFilter(2, np.zeros(rows, int), 1, **(base | settings))
+
+
+RACING_LO, RACING_HI = np.array([-9.51, -0.22]), np.array([9.51, 0.22])  # a, beta
+
+
+def _racing_qps(rng, m: int, n: int, h_next_high: float):
+    """Random barrier rows shaped like the racing ones: h_next moves ~0.02 per m/s^2 of a
+    and ~1 per rad of beta. Yields (u_nom, h, h_next, grad, active)."""
+    lo, hi = RACING_LO, RACING_HI
+    for _ in range(n):
+        u_nom = rng.uniform(lo * 1.2, hi * 1.2)
+        g = np.column_stack([rng.normal(0, 0.02, m), rng.normal(0, 1.0, m)])
+        h, active = rng.uniform(0, 1, m), np.ones(m, bool)
+        h_next = rng.uniform(-0.3, h_next_high, m) + g @ np.clip(u_nom, lo, hi)
+        yield u_nom, h, h_next, g, active
+
+
 @pytest.mark.parametrize("mode", ["fixed", "optimal_decay"])
 def test_slacks_are_only_used_where_no_input_meets_the_rows(mode):
     """On racing-scaled QPs (a in +-9.51, beta in +-0.22) with a cheap slack (100), osqp's
     answer to a problem some input satisfies has zero slack and, at fixed gamma, is the
     exact projection; a soft solve would trade violations for input cost here."""
     rng = np.random.default_rng(1)
-    lo, hi = np.array([-9.51, -0.22]), np.array([9.51, 0.22])
-    m = 4
-    make = lambda kind: SafetyFilter(  # noqa: E731
-        2,
-        np.zeros(m, int),
-        1,
-        mode=kind,
-        gamma_range=(0.01, 1.0),
-        decay_penalty=1e8,  # OD-CBF's gamma pinned to the nominal: the same feasible set
-        slack_penalty=100.0,
-        policy="slack",
+    lo, hi, m = RACING_LO, RACING_HI, 4
+    # OD-CBF's gamma pinned to its nominal by the penalty: the same feasible set
+    exact, osqp_filter = (
+        _small_filter(m, decay_penalty=1e8),
+        _small_filter(m, mode=mode, decay_penalty=1e8),
     )
-    exact, osqp_filter = make("fixed"), make(mode)
     osqp_filter._exact = None
     for f in (exact, osqp_filter):
         f.set_input_bounds(lo, hi)
     compared, relaxed = 0, 0
-    for _ in range(300):
-        u_nom = rng.uniform(lo * 1.2, hi * 1.2)
-        g = np.column_stack([rng.normal(0, 0.02, m), rng.normal(0, 1.0, m)])
-        h, active = rng.uniform(0, 1, m), np.ones(m, bool)
-        h_next = rng.uniform(-0.3, 0.5, m) + g @ np.clip(u_nom, lo, hi)
+    for u_nom, h, h_next, g, active in _racing_qps(rng, m, 300, h_next_high=0.5):
         gamma = np.array([0.5])
         want = exact.solve(u_nom, h, h_next, g, active, gamma)
         if want.status != EXACT:
@@ -476,27 +492,12 @@ def test_an_early_stopped_osqp_iterate_is_kept_only_where_it_meets_the_rows():
     """With osqp cut short (max_iter 30), a hard solve that stopped early is used where its
     iterate meets every row, and such an input meets the CBF rows; others go to the slacks."""
     rng = np.random.default_rng(4)
-    lo, hi = np.array([-9.51, -0.22]), np.array([9.51, 0.22])
-    m = 4
-    f = SafetyFilter(
-        2,
-        np.zeros(m, int),
-        1,
-        mode="fixed",
-        gamma_range=(0.01, 1.0),
-        decay_penalty=0.0,
-        slack_penalty=100.0,
-        policy="slack",
-        max_iter=30,
-    )
+    lo, hi, m = RACING_LO, RACING_HI, 4
+    f = _small_filter(m, max_iter=30)
     f._exact = None
     f.set_input_bounds(lo, hi)
     kept = 0
-    for _ in range(300):
-        u_nom = rng.uniform(lo * 1.2, hi * 1.2)
-        g = np.column_stack([rng.normal(0, 0.02, m), rng.normal(0, 1.0, m)])
-        h, active = rng.uniform(0, 1, m), np.ones(m, bool)
-        h_next = rng.uniform(-0.3, 1.0, m) + g @ np.clip(u_nom, lo, hi)
+    for u_nom, h, h_next, g, active in _racing_qps(rng, m, 300, h_next_high=1.0):
         gamma = np.array([0.5])
         res = f.solve(u_nom, h, h_next, g, active, gamma)
         if "iterate meets the rows" not in res.status:

@@ -412,19 +412,7 @@ class SafetyFilter:
                 return None
             u = stage.u[0].copy()
             solve_us = (time.perf_counter() - t0) * 1e6
-        return FilterResult(
-            u=u,
-            u_qp=u.copy(),
-            slack=np.zeros(self.nr),
-            gamma=np.array(gamma, dtype=float),
-            status=EXACT,
-            iterations=0,
-            solve_us=solve_us,
-            infeasible=False,
-            fallback=False,
-            h=h,
-            active=active,
-        )
+        return self._exact_result(u, gamma, solve_us, h, active)
 
     def _solve_exact(self, u_nom, g_unit, rhs, on, gamma, h) -> FilterResult | None:
         """The hard-constrained projection by enumeration; None when no input meets every row.
@@ -442,6 +430,10 @@ class SafetyFilter:
         if feasible[0, 0] < 0.5:
             return None
         u = np.minimum(np.maximum(v[0] / sw, self._u_lo), self._u_hi)
+        return self._exact_result(u, gamma, solve_us, h, on > 0.5)
+
+    def _exact_result(self, u, gamma, solve_us: float, h, active) -> FilterResult:
+        """A feasible QP's hard-constrained optimum: no slack, no fallback."""
         return FilterResult(
             u=u,
             u_qp=u.copy(),
@@ -453,7 +445,7 @@ class SafetyFilter:
             infeasible=False,
             fallback=False,
             h=h,
-            active=on > 0.5,
+            active=active,
         )
 
     def _nominal_is_safe(self, u_ref: np.ndarray, rows: tuple, gamma: np.ndarray) -> bool:
