@@ -11,7 +11,7 @@ import pytest
 
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.runner import BuiltinController
-from asrl_cli.safety.filter import EXACT, NOMINAL_SAFE, SafetyFilter
+from asrl_cli.safety.filter import EXACT, NOMINAL_SAFE, SafetyFilter, _exact_projection
 
 N_DISCS = 3
 
@@ -103,13 +103,8 @@ def test_racing_filter_takes_the_stage_and_matches_the_numpy_path(gamma):
     controller = BuiltinController(env)
     filt = env.filter
     assert filt.stage is not None
-    solve_sqp, solve_staged = filt.solve_sqp, filt._solve_staged
+    solve_sqp = filt.solve_sqp
     counts = collections.Counter()
-
-    def staged_counted(*args):
-        res = solve_staged(*args)
-        counts["staged" if res is not None else "handed back"] += 1
-        return res
 
     def both(u_nom, rows_at, g, iterations, fallback=None):
         stage, filt.stage = filt.stage, None
@@ -121,11 +116,28 @@ def test_racing_filter_takes_the_stage_and_matches_the_numpy_path(gamma):
         counts[got.status] += 1
         return got
 
-    filt._solve_staged, filt.solve_sqp = staged_counted, both
+    filt.solve_sqp = both
     obs, _ = env.reset(seed=0)
     for _ in range(150):
         obs, _, terminated, truncated, _ = env.step(controller.act(obs))
         if terminated or truncated:
             obs, _ = env.reset(seed=1)
     assert counts[EXACT] > 50 and counts[NOMINAL_SAFE] > 20
-    assert counts["staged"] >= 0.9 * (counts["staged"] + counts["handed back"])
+
+
+def test_with_a_stage_the_separate_projection_is_never_built():
+    """The racing filter decides every call with its stage (and osqp where no input meets
+    the rows): the stand-alone projection, ~17 s of gcc at 12 rows, is not even looked up."""
+    fixed = ["safety.class_k.gamma=fixed", "safety.class_k.value=0.5"]
+    compiled = compile_file("racing_2opp", fixed)
+    env = env_from_compiled(compiled)
+    controller = BuiltinController(env)
+    before = _exact_projection.cache_info()
+    obs, _ = env.reset(seed=2)
+    for _ in range(100):
+        obs, _, terminated, truncated, _ = env.step(controller.act(obs))
+        if terminated or truncated:
+            obs, _ = env.reset(seed=3)
+    after = _exact_projection.cache_info()
+    assert (after.hits, after.misses) == (before.hits, before.misses)
+    assert env.qp_log.solve_us  # the stage did solve QPs

@@ -75,6 +75,18 @@ def _exact_projection(n_inputs: int, n_rows: int) -> NativeFunction:
     return NativeFunction(build_projection(n_inputs, n_rows))
 
 
+class _LazyProjection:
+    """The projection, compiled at its first call. With an SQP stage attached (which has
+    its own copy) it is only called where an SQP iteration follows an osqp solve, so a racing
+    env mostly never builds it: at 12 rows gcc takes ~17 s over it."""
+
+    def __init__(self, n_inputs: int, n_rows: int):
+        self.size = (n_inputs, n_rows)
+
+    def batch(self, *inputs, out=None):
+        return _exact_projection(*self.size).batch(*inputs, out=out)
+
+
 @dataclass
 class SolveLog:
     """The ego filter's QP solve times, for benchmarks; calls that needed no QP (the nominal
@@ -132,7 +144,7 @@ class SafetyFilter:
         # OD-CBF, whose gamma variables make the problem larger.
         self._exact = None
         if self.n_gvars == 0 and n_inputs in (1, 2) and self.nr <= EXACT_MAX_ROWS:
-            self._exact = _exact_projection(n_inputs, self.nr)
+            self._exact = _LazyProjection(n_inputs, self.nr)
             self._sqrt_w = np.sqrt(self.w)
             # Its inputs live in buffers filled in place: the compiled call then skips
             # re-binding them (u0, G, b, used, lo, hi).
@@ -270,11 +282,13 @@ class SafetyFilter:
         gamma: np.ndarray,
         fallback: Callable[[], np.ndarray] | None = None,
         u_lin: np.ndarray | None = None,
+        exact_infeasible: bool = False,
     ) -> FilterResult:
         """Project u_nom. Rows r with active[r] False are ignored (their data must be finite,
         e.g. zero). `gamma` is per group: the fixed or adaptive value, or the nominal value for
         OD-CBF. `fallback` gives the brake input, evaluated only when it is needed. The rows
-        (h_next, grad) are a linearisation at `u_lin` (default: u_nom clipped to the bounds)."""
+        (h_next, grad) are a linearisation at `u_lin` (default: u_nom clipped to the bounds).
+        `exact_infeasible`: the exact path already found that no input meets the rows."""
         nu, nr, ng = self.nu, self.nr, self.n_gvars
         u_lo, u_hi = self._u_lo, self._u_hi
         u_nom = np.asarray(u_nom, dtype=float)
@@ -310,7 +324,9 @@ class SafetyFilter:
         q = self._q
         q[:nu] = -2 * self.w * u_nom * self._scale
         if self._exact is not None:
-            exact = self._solve_exact(u_nom, g_unit, rhs, on, gamma, h)
+            exact = None
+            if not exact_infeasible:
+                exact = self._solve_exact(u_nom, g_unit, rhs, on, gamma, h)
             if exact is not None:
                 return exact
             z = None  # no input meets every row: straight to the slacks
@@ -368,14 +384,16 @@ class SafetyFilter:
         path then only decides the calls a stage cannot (non-finite or infeasible rows)."""
         stage = self.stage
         if stage is not None and stage.row_inputs is not None and tol == SQP_TOL:
-            staged = self._solve_staged(u_nom, gamma, iterations)
-            if staged is not None:
-                return staged
+            return self._solve_staged(u_nom, rows_at, gamma, iterations, fallback)
         u_ref = np.minimum(np.maximum(u_nom, self._u_lo), self._u_hi)
         rows = rows_at(u_ref)
         if self._nominal_is_safe(u_ref, rows, gamma):
             return self._nominal_result(u_ref, rows, gamma)
         res = self.solve(u_nom, *rows, gamma, fallback=fallback)
+        return self._refine(res, u_nom, rows_at, gamma, iterations, fallback, tol)
+
+    def _refine(self, res, u_nom, rows_at, gamma, iterations: int, fallback, tol: float):
+        """solve_sqp's loop from a first solution: re-linearise where it misses the rows."""
         for _ in range(iterations):
             if res.fallback or res.infeasible:
                 break
@@ -387,9 +405,10 @@ class SafetyFilter:
             res = self.solve(u_nom, h, h_next, grad, active, gamma, fallback=fallback, u_lin=u_lin)
         return res
 
-    def _solve_staged(self, u_nom, gamma, iterations) -> FilterResult | None:
-        """solve_sqp's iterations on the compiled stage: None where the numpy/osqp path must
-        decide (non-finite rows, or rows that no input meets: osqp's slacks)."""
+    def _solve_staged(self, u_nom, rows_at, gamma, iterations, fallback) -> FilterResult:
+        """solve_sqp's iterations on the compiled stage. Where a stage finds non-finite rows,
+        or rows that no input meets, that iteration and the rest run on the numpy/osqp path
+        (the earlier ones were exact, as that path would have found them)."""
         stage = self.stage
         stage.u_nom[:] = u_nom
         np.subtract(1.0, gamma[self.row_group], out=stage.keep)
@@ -401,15 +420,22 @@ class SafetyFilter:
         if nominal_ok:
             return self._nominal_result(u_ref, (stage.h[0], None, None, active), gamma)
         if not (finite and feasible):
-            return None
+            rows = rows_at(u_ref)
+            res = self.solve(u_nom, *rows, gamma, fallback=fallback, exact_infeasible=True)
+            return self._refine(res, u_nom, rows_at, gamma, iterations, fallback, SQP_TOL)
         u, h = stage.u[0].copy(), stage.h[0].copy()
-        for _ in range(iterations):
+        for k in range(iterations):
             t0 = time.perf_counter()
             finite, _, sqp_ok, feasible = stage.run(u) > 0.5
             if sqp_ok:
                 break
             if not (finite and feasible):
-                return None
+                rows = rows_at(u)
+                res = self.solve(
+                    u_nom, *rows, gamma, fallback=fallback, u_lin=u, exact_infeasible=True
+                )
+                left = iterations - k - 1
+                return self._refine(res, u_nom, rows_at, gamma, left, fallback, SQP_TOL)
             u = stage.u[0].copy()
             solve_us = (time.perf_counter() - t0) * 1e6
         return self._exact_result(u, gamma, solve_us, h, active)
