@@ -492,16 +492,17 @@ def bench(
         return
     label = f"OD-CBF, nominal gamma {gamma}" if od_cbf else f"gamma {gamma}"
     t = Table(title=f"asrl bench {scenario} ({label})")
+    # Short headers, so that the table fits 80 columns; --json has the full key names.
     for col in (
-        "n_agents",
-        "rl_step_ms_median",
-        "rl_step_ms_p95",
-        "env_step_ms_median",
-        "qp_solve_us_median",
-        "qp_solve_us_p95",
-        "qp_skip_rate",
-        "rl_steps_per_s",
-        "h<0 steps",
+        "agents",
+        "RL step ms",
+        "p95",
+        "env step ms",
+        "QP µs",
+        "QP p95",
+        "no QP",
+        "RL steps/s",
+        "h<0",
     ):
         t.add_column(col, justify="right")
     for r in rows:
@@ -514,9 +515,14 @@ def bench(
             f"{r['qp_solve_us_p95']:.1f}",
             f"{r['qp_skip_rate']:.2f}",
             f"{r['rl_steps_per_s']:.0f}",
-            f"{r['h_negative_rate']:.4f}",
+            f"{r['h_negative_rate']:.2f}",
         )
     console.print(t)
+    console.print(
+        "median and p95 per RL step; env step: one simulation (navigation) or control "
+        "(racing) step; QP: the ego's solves, 'no QP' the share of filter calls whose nominal "
+        "input was safe; h<0: share of RL steps ending with a negative ego barrier"
+    )
 
 
 VaryOption = Annotated[
