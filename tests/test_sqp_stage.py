@@ -92,16 +92,18 @@ def test_stage_equals_the_numpy_path_on_nonlinear_rows():
     assert sum(v for k, v in statuses.items() if k not in (NOMINAL_SAFE, EXACT)) >= 8 + 10
 
 
-@pytest.mark.parametrize("gamma", [0.2, 0.8])
-def test_racing_filter_takes_the_stage_and_matches_the_numpy_path(gamma):
-    """In the racing env each filter call is solved both ways on the same rows: same status,
-    same input to 1e-9, and the stage decides nearly every call."""
+@pytest.mark.parametrize(
+    ("scenario", "gamma"), [("racing_2opp", 0.2), ("racing_2opp", 0.8), ("navigation", 0.3)]
+)
+def test_env_filter_takes_the_stage_and_matches_the_numpy_path(scenario, gamma):
+    """In the racing and navigation envs each filter call is solved both ways on the same
+    rows: same status, same input to 1e-9."""
     compiled = compile_file(
-        "racing_2opp", ["safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
+        scenario, ["safety.class_k.gamma=fixed", f"safety.class_k.value={gamma}"]
     )
     env = env_from_compiled(compiled)
     controller = BuiltinController(env)
-    filt = env.filter
+    filt = env.unwrapped.filter
     assert filt.stage is not None
     solve_sqp = filt.solve_sqp
     counts = collections.Counter()
@@ -122,7 +124,7 @@ def test_racing_filter_takes_the_stage_and_matches_the_numpy_path(gamma):
         obs, _, terminated, truncated, _ = env.step(controller.act(obs))
         if terminated or truncated:
             obs, _ = env.reset(seed=1)
-    assert counts[EXACT] > 50 and counts[NOMINAL_SAFE] > 20
+    assert counts[EXACT] > 50 and counts[NOMINAL_SAFE] > 20, counts
 
 
 def test_with_a_stage_the_separate_projection_is_never_built():

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from asrl_cli.behaviours.mpc import build_lq_mpc
+from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import CompiledScenario, sample
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
@@ -83,6 +84,13 @@ class NavigationEnv(gym.Env):
             compiled.ego_plan.barriers,
             self._rows_per_barrier,
             compiled.gamma_groups,
+        )
+        # The ego's SQP iterations as compiled calls: every barrier row against every
+        # neighbour slot (the episode's unused slots are inactive rows).
+        self.filter.attach_stage(
+            build_rows_function(
+                compiled.ego_plan.barriers, self.model, self.model, compiled.max_agents - 1
+            )
         )
         # Controllers compiled to C once (cached on disk across processes).
         agents = spec.agents
@@ -193,6 +201,8 @@ class NavigationEnv(gym.Env):
             # Output views into the QP's row arrays: the compiled rows land in place.
             w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
             start += r
+        if self.filter.stage is not None:
+            self._bind_stage(ep, w)
         # The reactive robots' filters: each sees every other robot in a fixed number of
         # neighbour slots; unused slots point at a far-away dummy row with used = 0.
         owners, m = ep.owners, self.compiled.max_agents - 1
@@ -338,6 +348,25 @@ class NavigationEnv(gym.Env):
             self._mpc[role].batch(x, target, theta, q, r, out=[out])
         np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
 
+    def _bind_stage(self, ep: Episode, w: _Workspace) -> None:
+        """The stage's row inputs: the neighbours in max_agents - 1 slots (unused ones far
+        away, their rows inactive), refreshed in place before each filter call."""
+        m, nx = self.compiled.max_agents - 1, self.model.nx
+        w.slot_x = np.zeros((m, nx))
+        w.slot_x[:, self._p] = 1e4
+        theta_slots = np.tile(ep.theta[0], (m, 1))
+        theta_slots[: ep.n - 1] = ep.theta[1:]
+        barriers = self.compiled.ego_plan.barriers
+        params = [w.ego_params[b.name] for b in barriers]
+        self.filter.stage.bind(
+            w.x0,
+            w.slot_x.reshape(-1),
+            ep.theta_filter,
+            theta_slots.reshape(-1),
+            np.concatenate(params) if params else np.zeros(0),
+            w.active.astype(float),
+        )
+
     def _filter_others(self, u: np.ndarray) -> None:
         """Reactive robots project their MPC input with their own CBF (fixed gamma): rows and
         exact 2-D projection of every reactive robot in one compiled call. Writes into u."""
@@ -378,6 +407,9 @@ class NavigationEnv(gym.Env):
         def rows_at(u_lin: np.ndarray):
             self._ego_rows(u_lin)
             return w.h, w.h_next, w.grad, w.active
+
+        if w.slot_x is not None:
+            w.slot_x[: ep.n - 1] = ep.x[1:]  # the stage's neighbour slots
 
         # SQP refinement only for barriers that are not affine in u (exact rows need none).
         res = self.filter.solve_sqp(
@@ -441,6 +473,7 @@ class _Workspace:
     h_next: np.ndarray | None = None
     grad: np.ndarray | None = None
     active: np.ndarray | None = None
+    slot_x: np.ndarray | None = None  # the ego stage's neighbour slots (NavigationEnv._bind_stage)
     # the reactive robots' filters
     nbr_idx: np.ndarray | None = None
     x_pad: np.ndarray | None = None
