@@ -5,7 +5,8 @@
 #   policy already drives to its goal. With the authors' action, the offset itself
 #   (waypoint_residual: false), our run never learned to reach goals: success 0.00.
 # - One frame, not the paper's 5: success / collision / return 0.31 / 0.33 / 0.672 against
-#   0.25 / 0.38 / 0.623 with 5 frames (the built-in waypoint: 0.22-0.24 / 0.36-0.44).
+#   0.25 / 0.38 / 0.623 with 5 frames (the built-in waypoint: 0.22-0.24 / 0.36-0.44). Over
+#   three seeds with one frame the mean is 0.27 / 0.37 / 0.630.
 asrl: 1
 extends: base/navigation.yaml
 name: navigation_e2e
