@@ -329,12 +329,12 @@ class SafetyFilter:
                 exact = self._solve_exact(u_nom, g_unit, rhs, on, gamma, h)
             if exact is not None:
                 return exact
-            z = None  # no input meets every row: straight to the slacks
+            z, solve_us = None, 0.0  # no input meets every row: straight to the slacks
         else:
             z, status_val, status, iterations, solve_us = self._solve_hard(q, lower, upper)
         if z is None:
             z, status_val, status, iterations, spent = self._solve(q, lower, upper)
-            solve_us = spent if self._exact is not None else solve_us + spent
+            solve_us += spent
         ok = status_val in SOLVED and z is not None and np.isfinite(z.sum())
         if ok:
             u_qp = np.minimum(np.maximum(z[:nu] * self._scale, u_lo), u_hi)
