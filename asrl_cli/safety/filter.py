@@ -193,13 +193,11 @@ class SafetyFilter:
         per_row = nu + (1 if ng else 0) + 1
         self._barrier_block = self._triplet_values[: nr * per_row].reshape(nr, per_row)
         self._u_lo, self._u_hi = np.full(nu, -np.inf), np.full(nu, np.inf)
-        self.solver = osqp.OSQP()
-        self.solver.setup(
-            p_matrix,
-            q,
-            a,
-            self._lower,
-            self._upper,
+        # What a fresh workspace is set up from (solves overwrite q, l and u in place, and q
+        # enters osqp's cost scaling, so the set-up uses these pristine copies).
+        self._p_structure, self._a_structure = p_matrix, a
+        self._setup_vectors = (q.copy(), self._lower.copy(), self._upper.copy())
+        self._settings = dict(
             verbose=False,
             warm_starting=True,
             polishing=polish,
@@ -208,6 +206,23 @@ class SafetyFilter:
             eps_rel=eps_rel,
             max_iter=max_iter,
         )
+        self._new_solver()
+
+    def _new_solver(self) -> None:
+        """A fresh osqp workspace from the current matrices, bounds and input scaling.
+
+        An osqp workspace is not a pure function of its data: every `update_data_*` unscales
+        with the previous factors and scales again, so P and the scaling carry the last bits of
+        every QP solved before. Re-setting it up at each reset makes an episode a function of
+        (scenario, controller, seed) alone, however many episodes ran in this env before it
+        (set-up of this small QP: ~0.1 ms, once per episode)."""
+        p_matrix = self._p_structure.copy()
+        p_matrix.data = self._p_values.copy()
+        self.solver = osqp.OSQP()
+        q, lower, upper = (v.copy() for v in self._setup_vectors)
+        self.solver.setup(p_matrix, q, self._a_structure, lower, upper, **self._settings)
+        # osqp's compiled solver object (a private attribute: osqp is pinned in
+        # requirements.lock, and the public wrapper is used where it is absent).
         self._core = getattr(self.solver, "_solver", None)
 
     @classmethod
@@ -240,9 +255,9 @@ class SafetyFilter:
         )
 
     def reset(self) -> None:
-        """Forget the warm start, so an episode's solutions do not depend on the previous one."""
-        self.solver.warm_start(x=self._zero_x, y=self._zero_y)
-        self.solver.update_settings(rho=self.rho)  # adaptive rho drifts within an episode
+        """Start the episode on a fresh osqp workspace (see _new_solver): no warm start, rho or
+        scaling carried over from earlier episodes."""
+        self._new_solver()
 
     def set_input_bounds(self, u_lo: np.ndarray, u_hi: np.ndarray) -> None:
         """Input bounds may differ per episode (sampled params); set them at reset.
