@@ -186,7 +186,7 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     bt = Table(title="barriers")
     for col in ("name", "group", "per", "QP rows", "casadi nodes", "h(f(x, u)) affine in u"):
         bt.add_column(col)
-    for b, rows in zip(compiled.ego_plan.barriers, env._rows_per_barrier, strict=True):
+    for b, rows in zip(compiled.ego_plan.barriers, env.rows_per_barrier, strict=True):
         affine = "yes: rows are exact" if b.affine_in_u else "no: linearised (see sqp_iterations)"
         nodes = str(b.value_fn.n_nodes())
         per = "neighbour" if b.pairwise else "ego"

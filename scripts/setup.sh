@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # Sets up .venv on a fresh machine: the CPU build of torch first (a bare `torch` would pull a
-# multi-GB CUDA build), then the package with its test extras. Safe to run again.
+# multi-GB CUDA build), then the package with its test and Ray extras, every dependency at the
+# exact version of requirements.lock (refresh it with scripts/lock.sh). Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
+LOCK=requirements.lock
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q torch==2.13.0
-.venv/bin/python -m pip install -q -e '.[dev]'
+PIP=(.venv/bin/python -m pip install -q --disable-pip-version-check)
+"${PIP[@]}" "$(grep '^pip==' "$LOCK")" >/dev/null
+"${PIP[@]}" "$(grep '^torch==' "$LOCK")"   # the CPU build that lies on this disk
+"${PIP[@]}" -c "$LOCK" -e '.[dev,ray]'

@@ -1,6 +1,7 @@
 """`--backend ray`: the cells of a grid (and the chunks of an eval) run as Ray tasks and write
 the local backend's files byte for byte; without Ray the CLI refuses in one line (exit 2); the
-base install never imports Ray. The Ray tests skip where Ray is not installed (CI)."""
+base install never imports Ray. CI installs the `ray` extra (scripts/setup.sh), so the Ray tests
+run there; they skip only where Ray is not installed."""
 
 from __future__ import annotations
 
@@ -68,11 +69,12 @@ def test_ray_grid_writes_the_local_files(ray, tmp_path):
 
 
 def test_ray_eval_writes_the_local_files(ray, tmp_path):
+    """Ray's chunks over 2 CPUs against one local worker running every episode in one env."""
     args = ["eval", "--scenario", "navigation", "--od-cbf", "0.5", "--episodes", "4"]
-    args += ["--seed", "3", "--workers", "2"]
+    args += ["--seed", "3"]
     local, remote = tmp_path / "local", tmp_path / "ray"
-    timed(*args, "--out", local)
-    timed(*args, "--backend", "ray", "--out", remote)
+    timed(*args, "--workers", "1", "--out", local)
+    timed(*args, "--workers", "2", "--backend", "ray", "--out", remote)
     for file in ("episodes.csv", "summary.json"):
         assert (local / file).read_bytes() == (remote / file).read_bytes(), file
 

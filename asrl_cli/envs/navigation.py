@@ -75,14 +75,14 @@ class NavigationEnv(gym.Env):
 
         sl = self.model.state.slices()
         self._p, self._v = sl["p"], sl.get("v")
-        self._rows_per_barrier = [
+        self.rows_per_barrier = [
             compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
             compiled.ego_plan.barriers,
-            self._rows_per_barrier,
+            self.rows_per_barrier,
             compiled.gamma_groups,
         )
         # The ego's SQP iterations as compiled calls: every barrier row against every
@@ -195,7 +195,7 @@ class NavigationEnv(gym.Env):
         w.h, w.h_next, w.grad = np.zeros(rows), np.zeros(rows), np.zeros((rows, nu))
         w.active = np.zeros(rows, dtype=bool)
         start = 0
-        for b, r in zip(self.compiled.ego_plan.barriers, self._rows_per_barrier, strict=True):
+        for b, r in zip(self.compiled.ego_plan.barriers, self.rows_per_barrier, strict=True):
             sl = slice(start, start + (n - 1 if b.pairwise else 1))
             w.active[sl] = True
             # Output views into the QP's row arrays: the compiled rows land in place.

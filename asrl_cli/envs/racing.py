@@ -107,12 +107,14 @@ class RacingEnv(gym.Env):
             k: self.model.param_names.index(k) for k in TRACK_CONTEXT if k in self.model.param_names
         }
         self._tables()
-        self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
+        self.rows_per_barrier = [
+            self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers
+        ]
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
             compiled.ego_plan.barriers,
-            self._rows,
+            self.rows_per_barrier,
             compiled.gamma_groups,
         )
         # Every barrier row of the ego in one compiled call (walls, and opponents in slots).
@@ -245,7 +247,7 @@ class RacingEnv(gym.Env):
         self._active = np.zeros(rows, dtype=bool)
         self._u_lin = np.zeros(self.model.nu)
         start = 0
-        for b, r in zip(self.compiled.ego_plan.barriers, self._rows, strict=True):
+        for b, r in zip(self.compiled.ego_plan.barriers, self.rows_per_barrier, strict=True):
             self._active[start : start + (n - 1 if b.pairwise else 1)] = True
             start += r
         if self.filter.stage is not None:
