@@ -348,3 +348,28 @@ def test_a_killed_grid_leaves_no_worker_running(tmp_path):
         for w in _spawned_children(1) + _spawned_children(proc.pid):
             if w in workers:
                 os.kill(w, signal.SIGKILL)  # a failed test leaves no orphan either
+
+
+def test_best_fixed_gamma_names_every_cell_of_a_tie():
+    from asrl_cli.evaluation.grid import best_fixed, summary_tables
+
+    def cell(family, gamma, success, collision, length):
+        metrics = {"success_rate": success, "collision_rate": collision}
+        return {"setting": "default", "family": family, "gamma": gamma, **metrics,
+                "timeout_rate": 0.0, "mean_length_steps": length}  # fmt: skip
+
+    rows = [
+        cell("S-CBF", 0.3, 0.9, 0.1, 20.0),
+        cell("S-CBF", 0.5, 0.8, 0.1, 20.0),
+        cell("OD-CBF", 0.4, 0.9, 0.1, 20.0),  # ties S-CBF 0.3 on all three
+        cell("OD-CBF", 0.6, 0.9, 0.1, 21.0),  # same success and collisions, longer episodes
+    ]
+    assert [(r["family"], r["gamma"]) for r in best_fixed(rows)] == [
+        ("S-CBF", 0.3),
+        ("OD-CBF", 0.4),
+    ]
+    (table,) = summary_tables(rows, ["success_rate", "collision_rate"]).values()
+    assert table[-1][0] == "best fixed γ: S-CBF γ=0.3, OD-CBF γ=0.4 (2-way tie)"
+    rows[2]["mean_length_steps"] = 19.0
+    (table,) = summary_tables(rows, ["success_rate", "collision_rate"]).values()
+    assert table[-1][0] == "best fixed γ: OD-CBF γ=0.4"

@@ -67,6 +67,13 @@ def test_filtered_car_steered_at_the_wall_never_touches_it():
     assert contacts == 0
 
 
+def test_filtered_car_never_touches_the_wall_over_50_episodes():
+    """The 500-episode property below at CI size: its last 50 seeds (about 2 s)."""
+    feasible, contacts = _wall_steps(episodes=50, seed0=450)
+    assert feasible > 1000
+    assert contacts == 0, (feasible, contacts)
+
+
 @pytest.mark.slow
 def test_filtered_car_never_touches_the_wall_over_500_episodes():
     feasible, contacts = _wall_steps(episodes=500)

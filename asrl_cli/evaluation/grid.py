@@ -145,12 +145,13 @@ def result_rows(entries: list[GridEntry], results: list[CellResult]) -> list[dic
 # ------------------------------------------------------------------------------ aggregates
 
 
-def best_fixed(rows: list[dict]) -> dict | None:
-    """The fixed-gamma cell with the highest success/win rate, then the fewest collisions, then
-    the shortest episodes (navigation) or the best mean rank (racing)."""
+def best_fixed(rows: list[dict]) -> list[dict]:
+    """The fixed-gamma cells with the highest success/win rate, then the fewest collisions,
+    then the shortest episodes (navigation) or the best mean rank (racing): one cell, or every
+    cell that ties with it on all three (a table then names them all, not an arbitrary one)."""
     fixed = [r for r in rows if r["family"] in FIXED_FAMILIES]
     if not fixed:
-        return None
+        return []
     primary, collision, length = headline_metrics(fixed[0], rank=True)
 
     def key(r: dict) -> tuple[float, ...]:
@@ -160,7 +161,8 @@ def best_fixed(rows: list[dict]) -> dict | None:
             out.append(sign * float(v) if v is not None and np.isfinite(float(v)) else np.inf)
         return tuple(out)
 
-    return min(fixed, key=key)
+    top = min(key(r) for r in fixed)
+    return [r for r in fixed if key(r) == top]
 
 
 def summary_tables(rows: list[dict], metrics: list[str]) -> dict[str, list[list[str]]]:
@@ -181,9 +183,10 @@ def summary_tables(rows: list[dict], metrics: list[str]) -> dict[str, list[list[
         for r in (r for r in here if r["family"] == "adaptive"):
             lines.append(["adaptive", *(fmt(m, r.get(m)) for m in metrics)])
         best = best_fixed(here)
-        if best is not None:
-            label = f"best fixed γ: {best['family']} γ={best['gamma']:g}"
-            lines.append([label, *(fmt(m, best.get(m)) for m in metrics)])
+        if best:
+            names = ", ".join(f"{r['family']} γ={r['gamma']:g}" for r in best)
+            label = f"best fixed γ: {names}" + (f" ({len(best)}-way tie)" if len(best) > 1 else "")
+            lines.append([label, *(fmt(m, best[0].get(m)) for m in metrics)])
         tables[setting] = lines
     return tables
 
@@ -198,7 +201,7 @@ def summary_markdown(rows: list[dict], metrics: list[str], meta: dict[str, Any])
         f"the same episode seeds in every cell (seed {meta['seed']}).",
         "Fixed-γ families: mean over their γ values [min, max]; best fixed γ: the one cell with "
         "the highest success/win rate (then fewest collisions, then shortest episodes; in racing "
-        "the best mean rank).",
+        "the best mean rank); cells that tie on all three are all named.",
         "",
         f"    {meta['command']}",
         "",

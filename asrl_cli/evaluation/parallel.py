@@ -1,8 +1,8 @@
 """`asrl eval --workers N`: the episodes of one evaluation split over worker processes.
 
-Each episode has its own seed and the env resets everything per episode (solver warm start
-included), so an episode's record does not depend on which process runs it or what ran
-before: chunks are run in separate processes and put back in episode order, and the result
+Each episode has its own seed and the env resets everything per episode (the safety filter
+starts on a fresh osqp workspace), so an episode's record does not depend on which process
+runs it or what ran before (tests/test_history_independence.py): chunks are run in separate processes and put back in episode order, and the result
 equals a single-process run byte for byte (tested). The chunks run as spawned processes or,
 with `--backend ray`, as Ray tasks."""
 
