@@ -1,8 +1,8 @@
 """The numbers we publish reproduce: every policy card row and every docs/results grid and sweep
 cell, rerun from its recorded command, gives the recorded metrics (asrl_cli.evaluation.drift).
 
-CI reruns the cheapest row of each recorded table (fewest simulated steps); `-m slow` reruns
-all of them (about an hour on 2 cores)."""
+CI reruns a sample: the cheapest row (fewest simulated steps) of each policy card, of each grid
+and of the sweeps; `-m slow` reruns all of them (about an hour on 2 cores)."""
 
 from __future__ import annotations
 
@@ -18,14 +18,26 @@ ROWS = recorded_rows(ROOT)
 
 
 def _cost(row: RecordedRow) -> float:
-    return row.cell.episodes * row.recorded.get("mean_length_steps", 1e9)
+    """Simulated car-steps: episodes x steps x cars (3 unless the row sets the count)."""
+    cars = 3
+    for override in row.cell.overrides:
+        key, _, value = override.partition("=")
+        if key in ("agents.opponents.count", "world.n_agents"):
+            cars = int(value) + (key == "agents.opponents.count")
+    return row.cell.episodes * row.recorded.get("mean_length_steps", 1e9) * cars
 
 
-def _cheapest_per_table(rows: list[RecordedRow]) -> list[RecordedRow]:
-    best: dict[Path, RecordedRow] = {}
+def _table(row: RecordedRow) -> str:
+    """Cards and grids are sampled one row each; the generalisation sweeps share one sample."""
+    return "sweeps" if row.source.name == "sweep.csv" else str(row.source)
+
+
+def _ci_sample(rows: list[RecordedRow]) -> list[RecordedRow]:
+    best: dict[str, RecordedRow] = {}
     for row in rows:
-        if row.source not in best or _cost(row) < _cost(best[row.source]):
-            best[row.source] = row
+        table = _table(row)
+        if table not in best or _cost(row) < _cost(best[table]):
+            best[table] = row
     return list(best.values())
 
 
@@ -45,7 +57,7 @@ def test_every_card_and_results_table_has_rows():
     assert all(r.recorded for r in ROWS)
 
 
-CHEAP = _cheapest_per_table(ROWS)
+CHEAP = _ci_sample(ROWS)
 
 
 @pytest.mark.parametrize("row", CHEAP, ids=_ids(CHEAP))
