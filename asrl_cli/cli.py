@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
+import shlex
 import sys
+import warnings
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated
 
@@ -13,6 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from asrl_cli import outputs
 from asrl_cli.evaluation.backends import Backend, RayUnavailable
 from asrl_cli.evaluation.controllers import setup_controller
 from asrl_cli.scenario.errors import ScenarioError
@@ -39,8 +44,15 @@ def report(text: str) -> None:
     sys.stderr.write(text.rstrip("\n") + "\n")
 
 
+# Errors of the file system that are the user's to fix (a full disk, a read-only directory),
+# not bugs: a message and exit code 2.
+USER_OS_ERRNOS = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR}
+)
+
+
 def user_errors(fn):
-    """Bad input is a message and exit code 2, never a traceback."""
+    """Bad input is a message and exit code 2, never a traceback; Ctrl-C is exit code 130."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -53,8 +65,26 @@ def user_errors(fn):
             # ValueError includes refused policy files and mismatched spaces.
             report(f"error: {exc}")
             raise typer.Exit(2) from None
+        except outputs.OutputError as exc:  # --out unusable, busy, or the disk full
+            report(f"error: {exc}")
+            raise typer.Exit(2) from None
+        except OSError as exc:
+            if exc.errno not in USER_OS_ERRNOS:
+                raise
+            if outputs.is_no_space(exc):
+                exc = outputs.no_space(Path(exc.filename or "."), exc)
+            report(f"error: {exc}")
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            report("interrupted")
+            raise typer.Exit(130) from None
 
     return wrapper
+
+
+def _invocation(name: str) -> str:
+    """What holds an output, for the message of a second command on it."""
+    return f"asrl {name}"
 
 
 @app.command()
@@ -93,7 +123,8 @@ def track_show(
     """Plot centerline, boundaries and the raceline coloured by speed."""
     from asrl_cli.worlds.track_commands import show_track
 
-    console.print(f"wrote {show_track(track, out, raceline_margin_m=margin)}")
+    with outputs.claim_file(out, command=_invocation("track show")):
+        console.print(f"wrote {show_track(track, out, raceline_margin_m=margin)}")
 
 
 @track_app.command("import")
@@ -108,7 +139,8 @@ def track_import(
     """Import a centerline CSV (commas or semicolons, # comments) as a track file."""
     from asrl_cli.worlds.track_commands import import_track
 
-    summary = import_track(csv, out, reverse=reverse)
+    with outputs.claim_file(out, command=_invocation("track import")):
+        summary = import_track(csv, out, reverse=reverse)
     console.print(
         f"wrote {out}: {summary['length_m']:.1f} m, min radius {summary['min_radius_m']:.2f} m"
     )
@@ -124,7 +156,9 @@ def track_raceline(
     """Minimum-curvature raceline (osqp) and its velocity profile."""
     from asrl_cli.worlds.track_commands import compute_raceline
 
-    summary = compute_raceline(track, margin_m=margin, out_csv=out)
+    claim = nullcontext() if out is None else outputs.claim_file(out, command="asrl track raceline")
+    with claim:
+        summary = compute_raceline(track, margin_m=margin, out_csv=out)
     for key, value in summary.items():
         console.print(f"  {key}: {value}", markup=False)
 
@@ -138,6 +172,7 @@ def schema() -> None:
 
 
 @app.command()
+@user_errors
 def docs(
     out: Annotated[Path, typer.Option(help="Where to write the DSL reference.")] = Path(
         "docs/dsl.md"
@@ -153,8 +188,8 @@ def docs(
             report(f"{out} is out of date: run `asrl docs --out {out}`")
             raise typer.Exit(1)
         return
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    with outputs.claim_file(out, command=_invocation("docs")):
+        outputs.write_text(out, text)
     console.print(f"wrote {out}")
 
 
@@ -268,18 +303,82 @@ def eval_cmd(
     set_: SetOption = None,
 ) -> None:
     """Evaluate a controller over seeded episodes: a table, OUT/summary.json, OUT/episodes.csv."""
-    from asrl_cli.evaluation.runner import episode_seeds, run_episodes, summarize, write_results
+    from asrl_cli.evaluation.record import VIDEO_BYTES
+    from asrl_cli.evaluation.runner import RESULT_BYTES_PER_EPISODE, RESULT_FILES
 
     if record and out is None:
         raise ValueError("--record needs --out: the videos go to OUT/videos/")
     _check_backend(backend)
+    need = RESULT_BYTES_PER_EPISODE * episodes + VIDEO_BYTES * record
+    claim = (
+        nullcontext()
+        if out is None
+        else outputs.claim_dir(out, command=_invocation("eval"), need_bytes=need)
+    )
+    target: outputs.Claim | None = None
+    try:
+        with claim as target:
+            _evaluate(
+                target,
+                scenario,
+                list(set_ or []),
+                gamma,
+                od_cbf,
+                policy,
+                stochastic,
+                nominal,
+                episodes,
+                seed,
+                n_agents,
+                n_opponents,
+                workers,
+                backend,
+                record,
+            )
+    except KeyboardInterrupt:
+        left = "" if target is None else f"; {target.describe()}"
+        if target is not None and target.outcome == "incomplete":
+            left += f": {', '.join(RESULT_FILES)} there, if any, are from an earlier run"
+        report(f"interrupted: no results were written{left}")
+        raise typer.Exit(130) from None
+
+
+def _evaluate(
+    target: outputs.Claim | None,
+    scenario: str,
+    overrides: list[str],
+    gamma: float | None,
+    od_cbf: float | None,
+    policy: Path | None,
+    stochastic: bool,
+    nominal: str | None,
+    episodes: int,
+    seed: int,
+    n_agents: int | None,
+    n_opponents: int | None,
+    workers: int,
+    backend: Backend,
+    record: int,
+) -> None:
+    """`asrl eval` once OUT is held: the episodes, the table, then OUT's files staged and
+    published together (OUT is marked incomplete from the first episode until they are in)."""
+    from asrl_cli.evaluation.runner import (
+        RESULT_FILES,
+        episode_seeds,
+        run_episodes,
+        summarize,
+        write_results,
+    )
+
     compiled, env, controller, label = setup_controller(
-        scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal
+        scenario, overrides, gamma, od_cbf, policy, stochastic, nominal
     )
     seeds = episode_seeds(seed, episodes)
     options = {
         k: v for k, v in (("n_agents", n_agents), ("n_opponents", n_opponents)) if v is not None
     } or None
+    if target is not None:
+        target.begin(f"{', '.join(RESULT_FILES)} here, if any, are from an earlier run.")
     with _progress() as progress:
         task = progress.add_task(f"eval {compiled.name}", total=episodes)
         if workers > 1 or backend is Backend.ray:
@@ -287,7 +386,7 @@ def eval_cmd(
 
             job = EvalJob(
                 scenario,
-                tuple(set_ or []),
+                tuple(overrides),
                 gamma,
                 od_cbf,
                 None if policy is None else str(policy),
@@ -310,9 +409,11 @@ def eval_cmd(
         domain_metrics=getattr(env.unwrapped, "summary_metrics", None),
     )
     _print_summary(summary, title=f"{compiled.name}: {label}")
-    if out is not None:
-        write_results(out, records, summary)
-        console.print(f"wrote {out / 'summary.json'} and {out / 'episodes.csv'}")
+    if target is None:
+        return
+    out = target.path
+    stage = target.staging()
+    write_results(stage, records, summary)
     if record:
         from asrl_cli.evaluation.record import VIDEOS, ReplayMismatch, record_episodes
 
@@ -320,7 +421,7 @@ def eval_cmd(
         # the episode seed): the episodes replay as they were evaluated; record_episodes
         # checks that.
         _, env, controller, _ = setup_controller(
-            scenario, list(set_ or []), gamma, od_cbf, policy, stochastic, nominal, "rgb_array"
+            scenario, overrides, gamma, od_cbf, policy, stochastic, nominal, "rgb_array"
         )
         wanted = records[:record]
         with _progress() as progress:
@@ -330,7 +431,7 @@ def eval_cmd(
                     env,
                     controller,
                     [(r.episode, r.seed) for r in wanted],
-                    out / VIDEOS,
+                    stage / VIDEOS,
                     expected={r.episode: (r.length_steps, r.episode_return) for r in wanted},
                     options=options,
                     on_video=lambda _: progress.advance(task),
@@ -340,7 +441,11 @@ def eval_cmd(
                 raise typer.Exit(1) from None
             finally:
                 env.close()
-        console.print(f"wrote {len(wanted)} videos in {out / VIDEOS}")
+    target.publish(replaces=RESULT_FILES)
+    target.finish()
+    console.print(f"wrote {out / 'summary.json'} and {out / 'episodes.csv'}")
+    if record:
+        console.print(f"wrote {len(records[:record])} videos in {out / VIDEOS}")
 
 
 @app.command()
@@ -356,13 +461,14 @@ def render(
     set_: SetOption = None,
 ) -> None:
     """Record one seeded episode as an animation, with the gamma trace beside the scene."""
-    from asrl_cli.evaluation.record import record_episode
+    from asrl_cli.evaluation.record import VIDEO_BYTES, record_episode
     from asrl_cli.evaluation.runner import episode_seeds
 
-    _, env, controller, label = setup_controller(
-        scenario, list(set_ or []), gamma, od_cbf, policy, False, nominal, "rgb_array"
-    )
-    summary = record_episode(env, controller, episode_seeds(seed, 1)[0], out)
+    with outputs.claim_file(out, command=_invocation("render"), need_bytes=VIDEO_BYTES):
+        _, env, controller, label = setup_controller(
+            scenario, list(set_ or []), gamma, od_cbf, policy, False, nominal, "rgb_array"
+        )
+        summary = record_episode(env, controller, episode_seeds(seed, 1)[0], out)
     console.print(
         f"wrote {summary['path']}: {summary['frames']} frames, return {summary['return']:.3f}, "
         f"{'collision' if summary['collision'] else 'no collision'} ({label})"
@@ -387,7 +493,7 @@ def _print_summary(summary: dict, title: str) -> None:
     t.add_column("value", justify="right")
     t.add_column("95% CI", justify="right")
     for key, value in summary.items():
-        if key.endswith("_ci95") or key in ("controller", "scenario_sha256"):
+        if key.endswith("_ci95") or key in ("controller", "scenario_sha256", "versions"):
             continue
         ci = summary.get(f"{key}_ci95")
         ci_text = f"[{ci[0]:.3f}, {ci[1]:.3f}]" if ci else ""
@@ -409,19 +515,25 @@ def train(
     """Train an ASRL policy (PPO + PID-Lagrangian) with the scenario's `training:` block."""
     from asrl_cli.rl import session
 
-    if resume is not None:
-        if scenario is not None or set_:
-            raise ValueError("--resume continues a run with its own scenario: give no other one")
-        result = session.resume(resume, total_steps=steps, progress=progress)
-    else:
-        if scenario is None:
-            raise ValueError("give a scenario to train, or --resume RUN_DIR")
-        overrides = list(set_ or [])
-        if steps is not None:
-            overrides.append(f"training.total_steps={steps}")
-        if seed is not None:
-            overrides.append(f"training.seed={seed}")
-        result = session.start(scenario, overrides, runs, progress=progress)
+    try:
+        if resume is not None:
+            if scenario is not None or set_:
+                raise ValueError(
+                    "--resume continues a run with its own scenario: give no other one"
+                )
+            result = session.resume(resume, total_steps=steps, progress=progress)
+        else:
+            if scenario is None:
+                raise ValueError("give a scenario to train, or --resume RUN_DIR")
+            overrides = list(set_ or [])
+            if steps is not None:
+                overrides.append(f"training.total_steps={steps}")
+            if seed is not None:
+                overrides.append(f"training.seed={seed}")
+            result = session.start(scenario, overrides, runs, progress=progress)
+    except session.TrainingStopped as stop:
+        _report_stopped_training(stop)
+        raise typer.Exit(130 if stop.interrupted else 2) from None
     best = result.best_eval or {}
     ret, cost = best.get("return_mean", float("nan")), best.get("cost_mean", float("nan"))
     console.print(
@@ -429,6 +541,25 @@ def train(
         f"lambda {result.final_lambda:.3g}; best evaluation return {ret:.3f}, cost {cost:.3f}"
     )
     console.print(f"policy: {result.best_checkpoint or result.last_checkpoint}")
+
+
+def _report_stopped_training(stop) -> None:
+    """Where a stopped training's checkpoint is, and the command that continues it."""
+    resume = shlex.join(["asrl", "train", "--resume", str(stop.run_dir)])
+    checkpoint = stop.checkpoint()
+    if checkpoint is None:
+        where = (
+            f"no checkpoint yet in {stop.run_dir} (the first update had not finished); "
+            "resuming starts the run again in the same directory"
+        )
+    else:
+        path, update, steps = checkpoint
+        where = (
+            f"the last checkpoint is {path} (update {update}, {steps:,} steps; policy "
+            f"{path.with_name('last.pt')}); at most the update in progress is lost"
+        )
+    prefix = "interrupted" if stop.interrupted else f"error: {stop.reason}"
+    report(f"{prefix}: {where}\nresume with:\n  {resume}")
 
 
 @app.command()
@@ -448,9 +579,14 @@ def ship(
     from asrl_cli.evaluation.ship import ship as ship_policy
 
     values = [float(g) for g in gammas.split(",") if g.strip()]
-    target = ship_policy(
-        run, name, scenario, values, episodes, seed, command or f"asrl train {scenario}"
-    )
+    dest = Path("policies")
+    need = sum(p.stat().st_size for p in run.glob("checkpoints/*.pt") if p.is_file())
+    with outputs.claim_file(
+        dest / f"{name}.pt", command=_invocation("ship"), need_bytes=need, label="--name"
+    ):
+        target = ship_policy(
+            run, name, scenario, values, episodes, seed, command or f"asrl train {scenario}", dest
+        )
     console.print(f"wrote {target} and its card {target.with_suffix('.md')}")
 
 
@@ -463,7 +599,8 @@ def plot(
     """Learning curves (return, cost with the limit, lambda, gamma) of training runs."""
     from asrl_cli.evaluation.plots import plot_runs
 
-    console.print(f"wrote {plot_runs(runs, out)}")
+    with outputs.claim_file(out, command=_invocation("plot")):
+        console.print(f"wrote {plot_runs(runs, out)}")
 
 
 @app.command()
@@ -567,23 +704,34 @@ def _command_text(name: str, *parts: tuple[str, object]) -> str:
 
 
 def _run_cells_with_progress(run, out: Path):
-    """Run cells under a progress bar; failed cells are a message and exit code 1."""
+    """Run cells under a progress bar; failed cells are a message and exit code 1 (2 for a
+    full disk: the user's to fix). OUT stays marked incomplete either way."""
     import time
 
     from asrl_cli.evaluation.cells import CellsFailed
 
     start = time.perf_counter()
+    marked = f"{out} is marked incomplete ({out / outputs.INCOMPLETE})"
     try:
         with _progress() as progress:
             results = run(progress)
     except CellsFailed as exc:
+        if exc.no_space is not None:
+            report(
+                f"error: {exc.no_space}\n{marked}; the finished cells are kept: run the same "
+                "command again to finish"
+            )
+            raise typer.Exit(2) from None
         report(
-            f"error: {exc}\n(tracebacks in {out / 'cells'}/<cell_id>.error.txt; the finished "
-            "cells are kept: run the same command again to retry the others)"
+            f"error: {exc}\n(tracebacks in {out / 'cells'}/<cell_id>.error.txt; {marked}; the "
+            "finished cells are kept: run the same command again to retry the others)"
         )
         raise typer.Exit(1) from None
     except KeyboardInterrupt:
-        report(f"interrupted: the finished cells are kept in {out / 'cells'}; run again to resume")
+        report(
+            f"interrupted: {marked}; the finished cells are kept in {out / 'cells'}: run the "
+            "same command again to resume"
+        )
         raise typer.Exit(130) from None
     once = list({r.cell_id: r for r in results}.values())
     ran = sum(r.ran for r in once)
@@ -618,17 +766,73 @@ def grid(
 ) -> None:
     """The gamma ablation: S-CBF and OD-CBF at evenly spaced gammas, per --vary setting, next
     to the adaptive policy; OUT/results.csv, summary.md, ablation.png."""
+    _check_backend(backend)
+    with _claim_cells(out, "grid", episodes, record) as target:
+        _grid(
+            target,
+            scenario,
+            gammas,
+            gamma_range,
+            vary,
+            episodes,
+            seed,
+            policy,
+            nominal,
+            workers,
+            backend,
+            record,
+            list(set_ or []),
+        )
+
+
+def _claim_cells(out: Path, name: str, episodes: int, record: int):
+    """Hold a grid's or sweep's OUT; the first write asked of its disk is one cell."""
+    from asrl_cli.evaluation.record import VIDEO_BYTES
+    from asrl_cli.evaluation.runner import RESULT_BYTES_PER_EPISODE
+
+    need = RESULT_BYTES_PER_EPISODE * episodes + VIDEO_BYTES * record
+    return outputs.claim_dir(out, command=_invocation(name), need_bytes=need)
+
+
+def _begin_cells(target: outputs.Claim, cells) -> None:
+    """Mark OUT incomplete once every cell's scenario and policy loaded (a typo in an override
+    or a damaged policy leaves OUT untouched)."""
+    from asrl_cli.evaluation.cells import cell_ids
+
+    cell_ids(cells)
+    target.begin(
+        "The cells under cells/ are complete (each is written whole); the tables and figures "
+        "here, if any, are from an earlier run."
+    )
+
+
+def _grid(
+    target: outputs.Claim,
+    scenario: str,
+    gammas: int,
+    gamma_range: str | None,
+    vary: list[str] | None,
+    episodes: int,
+    seed: int,
+    policy: Path | None,
+    nominal: str | None,
+    workers: int,
+    backend: Backend,
+    record: int,
+    overrides: list[str],
+) -> None:
+    """`asrl grid` once OUT is held."""
     from asrl_cli.evaluation import grid as grid_lib
     from asrl_cli.evaluation.vary import parse_varies
 
-    _check_backend(backend)
+    out = target.path
     varies = parse_varies(vary)
-    overrides = list(set_ or [])
     span = grid_lib.parse_range(gamma_range) if gamma_range else None
     values = grid_lib.gamma_values(scenario, gammas, span, overrides)
     entries = grid_lib.build_grid(
         scenario, values, varies, episodes, seed, policy, nominal, overrides
     )
+    _begin_cells(target, [e.cell for e in entries])
     results = _run_cells_with_progress(
         lambda progress: grid_lib.run_grid(entries, out, workers, progress, record, backend), out
     )
@@ -658,6 +862,7 @@ def grid(
     }
     rows = grid_lib.result_rows(entries, results)
     paths = grid_lib.write_outputs(out, rows, meta)
+    target.finish()
     metrics = grid_lib.grid_metrics(rows)
     from asrl_cli.evaluation.tables import title
 
@@ -696,7 +901,6 @@ def sweep(
     """Generalisation: the policy (and fixed-gamma baselines) over the values of one scenario
     key; OUT/sweep.csv, sweep.md, generalization.png."""
     from asrl_cli.evaluation import sweep as sweep_lib
-    from asrl_cli.evaluation.tables import fmt, headline_metrics, title
     from asrl_cli.evaluation.vary import parse_vary
 
     _check_backend(backend)
@@ -706,9 +910,50 @@ def sweep(
         if not 0 < g <= 1:
             raise ValueError(f"--gamma {g}: a fixed gamma must be in (0, 1]")
     overrides = list(set_ or [])
-    entries = sweep_lib.build_sweep(
-        policy, scenario, varied, episodes, seed, gammas, nominal, overrides
-    )
+    with _claim_cells(out, "sweep", episodes, record) as target:
+        entries = sweep_lib.build_sweep(
+            policy, scenario, varied, episodes, seed, gammas, nominal, overrides
+        )
+        _sweep(
+            target,
+            entries,
+            policy,
+            scenario,
+            vary,
+            varied,
+            episodes,
+            seed,
+            gammas,
+            nominal,
+            workers,
+            backend,
+            record,
+            overrides,
+        )
+
+
+def _sweep(
+    target: outputs.Claim,
+    entries,
+    policy: Path,
+    scenario: str,
+    vary: str,
+    varied,
+    episodes: int,
+    seed: int,
+    gammas: list[float],
+    nominal: str | None,
+    workers: int,
+    backend: Backend,
+    record: int,
+    overrides: list[str],
+) -> None:
+    """`asrl sweep` once OUT is held and its cells are built."""
+    from asrl_cli.evaluation import sweep as sweep_lib
+    from asrl_cli.evaluation.tables import fmt, headline_metrics, title
+
+    out = target.path
+    _begin_cells(target, [e.cell for e in entries])
     results = _run_cells_with_progress(
         lambda progress: sweep_lib.run_sweep(entries, out, workers, progress, record, backend),
         out,
@@ -739,6 +984,7 @@ def sweep(
     }
     rows = sweep_lib.result_rows(entries, results, varied.key)
     paths = sweep_lib.write_outputs(out, rows, meta, policy)
+    target.finish()
     metrics = headline_metrics(rows[0], rank=True)
     t = Table(title=f"sweep {varied.key} on {scenario}")
     for col in (varied.key, "controller", *(title(m) for m in metrics)):
@@ -759,12 +1005,32 @@ def report_cmd(
 ) -> None:
     """One markdown report (OUT/index.md) with the tables and figures of grids and sweeps and
     the learning curves of training runs."""
-    from asrl_cli.evaluation.report import build_report
+    from asrl_cli.evaluation.report import build_report, detect
 
-    console.print(f"wrote {build_report(dirs, out)}")
+    with outputs.claim_dir(out, command=_invocation("report")) as target:
+        for directory in dirs:
+            detect(directory)  # bad inputs leave OUT untouched
+        target.begin("The report's pages and figures here may be partly old, partly new.")
+        index = build_report(dirs, out)
+        target.finish()
+    console.print(f"wrote {index}")
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """asrl's own warnings are messages for people: `warning: ...` on stderr."""
+    from asrl_cli.rl.checkpoint import UnsealedFileWarning
+
+    if issubclass(category, UnsealedFileWarning):
+        report(f"warning: {message}")
+    else:
+        _default_show_warning(message, category, filename, lineno, file, line)
+
+
+_default_show_warning = warnings.showwarning
 
 
 def main() -> None:
+    warnings.showwarning = _show_warning
     app()
 
 

@@ -7,12 +7,13 @@ depends on nothing else, so it is the same whichever worker runs it and in which
 
 Results live in `OUT/cells/<cell_id>/episodes.csv` and `summary.json`. The id hashes the cell's
 content - the validated scenario after every override without its `training:` block, the
-controller, the policy file's bytes, the episode count and seed - not the spelling of the
-scenario path, so `navigation` and `scenarios/navigation.yaml` share results, and editing a
-training hyperparameter or a comment keeps them. A track file is named, not hashed: edit a
-track and give the grid a new OUT. A cell directory appears complete or
-not at all (written aside, then renamed), and complete cells are never run again: an interrupted
-grid reruns only its missing cells.
+controller, the policy file's payload (its bytes without the checksum seal), the episode count
+and seed - not the spelling of the scenario path, so `navigation` and
+`scenarios/navigation.yaml` share results, and editing a training hyperparameter or a comment
+keeps them. A track file is named, not hashed: edit a track and give the grid a new OUT. A cell
+directory appears complete or not at all (written aside, then renamed; a failed write leaves
+nothing), and complete cells are never run again: an interrupted grid reruns only its missing
+cells.
 
 With `record=N`, a cell also keeps GIFs of its first N episodes in `videos/episode_<i>.gif`,
 replayed from the evaluated seeds after the results are written (see `record.record_episodes`):
@@ -126,14 +127,6 @@ def controller_label(controller: dict[str, Any]) -> str:
     return f"policy {controller['path']}"
 
 
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def episode_sha256(scenario: str, overrides: Sequence[str] = ()) -> str:
     """sha256 of what decides the scenario's episodes after the overrides (see
     `LoadedScenario.episode_sha256`), without compiling. Raises ScenarioError."""
@@ -155,7 +148,12 @@ def cell_id(cell: Cell, _memo: dict[tuple, str] | None = None) -> str:
             raise FileNotFoundError(f"no policy file {path}")
         key = ("policy", str(path))
         if key not in memo:
-            memo[key] = file_sha256(path)
+            from asrl_cli.rl.checkpoint import load_policy_file, payload_sha256
+
+            # A corrupted, truncated or unsafe policy is refused here, before any cell runs.
+            # The key is the payload's: sealing a file (seal_file) keeps its cells' ids.
+            load_policy_file(path)
+            memo[key] = payload_sha256(path)
         controller["sha256"] = memo[key]
     # The setting's text (the controller is hashed on its own): one load per grid setting.
     setting = setting_overrides(cell)
@@ -312,8 +310,12 @@ def execute_cell(
         summary = {"cell_id": cid, **summary, "cell": cell.to_json()}
         tmp = directory.parent / f".tmp-{directory.name}"
         if tmp.exists():
-            shutil.rmtree(tmp)  # left by an interrupted run
-        write_results(tmp, records, summary)
+            shutil.rmtree(tmp)  # left by a killed run
+        try:
+            write_results(tmp, records, summary)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)  # a full disk leaves no half-written cell
+            raise
         if directory.exists():
             shutil.rmtree(directory)  # incomplete: files deleted by hand or a foreign layout
         os.replace(tmp, directory)
@@ -342,18 +344,23 @@ def _tick(bar: str) -> None:
 
 
 class CellError(RuntimeError):
-    """A cell's failure as plain text (a worker's exceptions need not survive pickling)."""
+    """A cell's failure as plain text (a worker's exceptions need not survive pickling);
+    `no_space`: it was a full disk, which is the user's to fix, not a bug."""
 
-    def __init__(self, message: str, details: str = ""):
-        super().__init__(message, details)
-        self.message, self.details = message, details
+    def __init__(self, message: str, details: str = "", no_space: bool = False):
+        super().__init__(message, details, no_space)
+        self.message, self.details, self.no_space = message, details, no_space
 
     def __str__(self) -> str:
         return self.message
 
     @classmethod
     def wrap(cls, exc: BaseException) -> CellError:
-        return cls(f"{type(exc).__name__}: {exc}", traceback.format_exc())
+        from asrl_cli.outputs import is_no_space
+
+        no_space = is_no_space(exc)
+        message = str(exc) if no_space else f"{type(exc).__name__}: {exc}"
+        return cls(message, traceback.format_exc(), no_space)
 
 
 def _execute_in_worker(cell: Cell, cid: str, directory: str, record: int = 0) -> CellError | None:
@@ -393,12 +400,20 @@ class CellsFailed(RuntimeError):
         first_id, first = failures[0]
         super().__init__(f"{len(failures)} cell(s) failed; the first, {first_id}: {first}")
 
+    @property
+    def no_space(self) -> CellError | None:
+        """The first failure that was a full disk, if any."""
+        return next((e for _, e in self.failures if e.no_space), None)
+
 
 def _record_failure(out_dir: Path, cid: str, exc: BaseException) -> tuple[str, CellError]:
     error = exc if isinstance(exc, CellError) else CellError(f"{type(exc).__name__}: {exc}")
     path = cell_dir(out_dir, cid).with_suffix(".error.txt")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(f"{error.message}\n\n{error.details}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"{error.message}\n\n{error.details}")
+    except OSError:
+        path.unlink(missing_ok=True)  # a full disk: the message still reaches the user
     return cid, error
 
 

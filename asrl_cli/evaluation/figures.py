@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 
 from asrl_cli.evaluation.tables import family_stats, ordered, title  # noqa: E402
 from asrl_cli.evaluation.vary import as_number  # noqa: E402
+from asrl_cli.outputs import save_figure  # noqa: E402
 
 COLORS = {"S-CBF": "#4c72b0", "OD-CBF": "#dd8452", "adaptive": "#55a868"}
 DPI = 110
@@ -136,7 +137,7 @@ def _num(value: object) -> float:
 
 
 def _save(fig: plt.Figure, out: Path) -> Path:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI)
-    plt.close(fig)
-    return out
+    try:
+        return save_figure(fig, out, dpi=DPI)
+    finally:
+        plt.close(fig)

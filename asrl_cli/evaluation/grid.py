@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from rich.progress import Progress
 
+from asrl_cli import outputs
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.cells import Cell, CellResult, run_cells
 from asrl_cli.evaluation.tables import (
@@ -30,6 +31,7 @@ from asrl_cli.evaluation.tables import (
     write_csv,
 )
 from asrl_cli.evaluation.vary import Setting, Vary, settings
+from asrl_cli.provenance import provenance, provenance_columns
 
 FAMILIES = {"fixed": "S-CBF", "od_cbf": "OD-CBF", "policy": "adaptive"}
 FIXED_FAMILIES = ("S-CBF", "OD-CBF")
@@ -124,7 +126,8 @@ def run_grid(
 
 
 def result_rows(entries: list[GridEntry], results: list[CellResult]) -> list[dict[str, Any]]:
-    """results.csv rows: the cell's place, then every metric of its summary."""
+    """results.csv rows: the cell's place, every metric of its summary, then the software that
+    computed the cell (its summary's `versions`; empty for cells from before asrl recorded it)."""
     rows = []
     for entry, result in zip(entries, results, strict=True):
         row: dict[str, Any] = {"setting": entry.setting.label}
@@ -138,6 +141,7 @@ def result_rows(entries: list[GridEntry], results: list[CellResult]) -> list[dic
             seed=result.summary["seed"],
         )
         row.update(summary_row(result.summary))
+        row.update(provenance_columns(result.summary.get("versions")))
         rows.append(row)
     return rows
 
@@ -216,13 +220,14 @@ def grid_metrics(rows: list[dict]) -> list[str]:
 
 
 def write_outputs(out: Path, rows: list[dict], meta: dict[str, Any]) -> dict[str, Path]:
-    """results.csv, summary.md, ablation.png and grid.json (what was asked) in OUT."""
+    """results.csv, summary.md, ablation.png and grid.json (what was asked, and the software
+    that assembled it) in OUT, each written atomically."""
     from asrl_cli.evaluation.figures import ablation_figure
 
     metrics = grid_metrics(rows)
     paths = {"results": write_csv(out / "results.csv", rows)}
-    paths["summary"] = out / "summary.md"
-    paths["summary"].write_text(summary_markdown(rows, metrics, meta))
+    paths["summary"] = outputs.write_text(out / "summary.md", summary_markdown(rows, metrics, meta))
     paths["figure"] = ablation_figure(rows, metrics, out / "ablation.png", meta["scenario"])
-    (out / "grid.json").write_text(json.dumps({**meta, "kind": "grid"}, indent=2) + "\n")
+    record = {**meta, "kind": "grid", "versions": provenance()}
+    outputs.write_text(out / "grid.json", json.dumps(record, indent=2) + "\n")
     return paths

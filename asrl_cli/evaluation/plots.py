@@ -15,6 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from asrl_cli.outputs import save_figure  # noqa: E402
+
 PANELS = (
     ("return_mean", "episode return"),
     ("cost_mean", "cost (episode violation probability)"),
@@ -89,7 +91,7 @@ def plot_runs(runs: list[Path], out: Path, cost_limit: float | None = None) -> P
     axes.flat[0].legend(fontsize=8)
     axes.flat[1].legend(fontsize=8)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    try:
+        return save_figure(fig, out, dpi=110)
+    finally:
+        plt.close(fig)

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import os
-import secrets
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,9 +33,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from asrl_cli import outputs
 from asrl_cli.evaluation.runner import Controller
 
 VIDEOS = "videos"  # the videos' directory in an eval's OUT and in a cell's directory
+VIDEO_BYTES = 4 << 20  # disk asked per video before recording starts (an estimate)
 STRIP_WIDTH_PX = 320  # keeps a 480 px scene's frame width a multiple of 16 (video codecs)
 FALLBACK_FPS = 10.0  # when the env tells neither its step duration nor a render_fps
 _DPI = 100
@@ -231,19 +231,13 @@ def _scene(env: gym.Env) -> np.ndarray:
 
 def _write_atomic(out: Path, frames: list[np.ndarray], fps: float, stride: int) -> None:
     """Write frames to a temporary file beside ``out``, then move it into place."""
-    out.parent.mkdir(parents=True, exist_ok=True)
     # A hidden sibling with the same suffix (imageio picks the writer by it); opened normally,
     # so the final file gets the usual umask permissions.
-    tmp = out.with_name(f".{out.stem}.{secrets.token_hex(4)}.part{out.suffix}")
-    try:
+    with outputs.replacing(out) as tmp:
         if out.suffix == ".mp4":
             iio.imwrite(tmp, frames, plugin="FFMPEG", fps=fps / stride, macro_block_size=1)
         else:  # GIF frame durations are in milliseconds
             iio.imwrite(tmp, frames, duration=1000.0 * stride / fps, loop=0)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def record_episode(

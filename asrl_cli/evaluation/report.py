@@ -9,9 +9,9 @@ scenario as mean and band, `plots.plot_runs`). An `asrl eval --out` directory ad
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
+from asrl_cli import outputs
 from asrl_cli.evaluation.tables import fmt, headline_metrics, markdown_table, title
 
 KINDS = {
@@ -21,9 +21,17 @@ KINDS = {
 
 
 def detect(directory: Path) -> str:
-    """grid, sweep, run (training) or eval; raises FileNotFoundError for anything else."""
+    """grid, sweep, run (training) or eval; raises FileNotFoundError for anything else, and
+    ValueError for a directory whose last run did not finish (its results are not current)."""
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory}: no such directory")
+    marker = directory / outputs.INCOMPLETE
+    if marker.is_file():
+        first = marker.read_text(errors="replace").strip().splitlines()[:1]
+        raise ValueError(
+            f"{directory} is marked incomplete ({marker}: {first[0] if first else 'no details'}"
+            "); the results there are not those of its last command: run that again"
+        )
     for kind, (table, csv_name, _) in KINDS.items():
         if (directory / table).is_file() and (directory / csv_name).is_file():
             return kind
@@ -57,7 +65,7 @@ def _results_section(directory: Path, kind: str, out: Path, slug: str) -> list[s
     lines = _demote((directory / table).read_text())
     for name in (csv_name, figure, table):
         if (directory / name).is_file():
-            shutil.copyfile(directory / name, target / name)
+            outputs.copy_file(directory / name, target / name)
     if (target / figure).is_file():
         lines += ["", f"![{kind} {slug}]({slug}/{figure})"]
     lines += ["", f"Data: [{csv_name}]({slug}/{csv_name}), source `{directory}`.", ""]
@@ -106,6 +114,4 @@ def build_report(directories: list[Path], out: Path) -> Path:
             "Runs: " + ", ".join(f"`{r}`" for r in runs),
             "",
         ]
-    index = out / "index.md"
-    index.write_text("\n".join(lines))
-    return index
+    return outputs.write_text(out / "index.md", "\n".join(lines))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -17,6 +16,9 @@ from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
+
+from asrl_cli import outputs
+from asrl_cli.provenance import provenance
 
 
 class Controller(Protocol):
@@ -248,21 +250,22 @@ def summarize(
         out[f"{name}_ci95"] = wilson_ci(int(finite.sum()), finite.size) if rate else mean_ci(values)
     out["seed"] = seed
     out["scenario_sha256"] = scenario_sha256
+    out["versions"] = provenance()  # the software that made these numbers
     return out
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+RESULT_FILES = ("summary.json", "episodes.csv", "videos")
+"""What `asrl eval --out` writes: one run's set, published together (see `outputs.Claim`)."""
+RESULT_BYTES_PER_EPISODE = 512
+"""Disk asked per episode before an evaluation starts: an episodes.csv row is about 120 bytes
+and summary.json about 2 KB (measured on the shipped scenarios), with room to spare."""
 
 
 def write_results(out: Path, records: list[EpisodeRecord], summary: dict) -> None:
-    """OUT/episodes.csv (one row per episode) and OUT/summary.json, each written atomically."""
-    out.mkdir(parents=True, exist_ok=True)
+    """OUT/episodes.csv (one row per episode) and OUT/summary.json, each written atomically.
+
+    :raises outputs.NoSpace: the disk is full (neither file is half-written).
+    """
     names = [f.name for f in fields(EpisodeRecord) if f.name != "extras"]
     extra = sorted({k for r in records for k in r.extras})
     lines = [",".join(names + extra)]
@@ -272,8 +275,8 @@ def write_results(out: Path, records: list[EpisodeRecord], summary: dict) -> Non
             _fmt(float(r.extras.get(k, np.nan))) for k in extra
         ]
         lines.append(",".join(cells))
-    _atomic_write(out / "episodes.csv", "\n".join(lines) + "\n")
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    outputs.write_text(out / "episodes.csv", "\n".join(lines) + "\n")
+    outputs.write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
 
 
 def _fmt(v) -> str:

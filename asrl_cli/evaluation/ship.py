@@ -1,12 +1,17 @@
 """Shipping a trained policy: `policies/<name>.pt` with its card (`<name>.md`) and learning
-curves (`<name>_curves.png`), evaluated next to fixed-gamma CBFs on the same seeds."""
+curves (`<name>_curves.png`), evaluated next to fixed-gamma CBFs on the same seeds.
+
+Everything is evaluated and drawn before anything is written; then the four files are each
+written atomically (the policy last), so an interrupted ship leaves the previous policy and its
+card as they were."""
 
 from __future__ import annotations
 
 import json
-import shutil
+import tempfile
 from pathlib import Path
 
+from asrl_cli import outputs
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.plots import plot_runs
 from asrl_cli.evaluation.runner import (
@@ -16,6 +21,8 @@ from asrl_cli.evaluation.runner import (
     run_episodes,
     summarize,
 )
+from asrl_cli.provenance import describe, provenance
+from asrl_cli.rl.checkpoint import load_policy_file
 
 KEYS = (
     "success_rate",
@@ -36,8 +43,12 @@ def evaluate_policy_and_baselines(
     episodes: int,
     seed: int,
     nominal: str | None = None,
+    label: str | None = None,
 ) -> dict:
-    """Summaries of the policy and of S-CBF at each gamma, over the same episode seeds."""
+    """Summaries of the policy and of S-CBF at each gamma, over the same episode seeds.
+
+    :param label: the policy's name in the summaries (default: its path).
+    """
     seeds = episode_seeds(seed, episodes)
     extra = [f"agents.ego.nominal.kind={nominal}"] if nominal else []
     compiled = compile_file(scenario, extra)
@@ -48,7 +59,7 @@ def evaluate_policy_and_baselines(
             run_episodes(env, controller, seeds),
             seed=seed,
             scenario_sha256=compiled.loaded.sha256,
-            controller=str(policy_path),
+            controller=label or str(policy_path),
             domain_metrics=metrics,
         )
     }
@@ -78,15 +89,18 @@ def ship(
     dest: Path = Path("policies"),
 ) -> Path:
     """Copy the run's best policy, evaluate it, and write its card and curves."""
-    dest.mkdir(parents=True, exist_ok=True)
     best = run / "checkpoints" / "best.pt"
     if not best.is_file():
         best = run / "checkpoints" / "last.pt"
     target = dest / f"{name}.pt"
-    shutil.copyfile(best, target)
-    curves = plot_runs([run], dest / f"{name}_curves.png")
-    results = evaluate_policy_and_baselines(target, scenario, gammas, episodes, seed)
-    (dest / f"{name}_eval.json").write_text(json.dumps(results, indent=2) + "\n")
+    curves_png = dest / f"{name}_curves.png"
+    with tempfile.TemporaryDirectory() as scratch:
+        curves = plot_runs([run], Path(scratch) / curves_png.name)
+        results = evaluate_policy_and_baselines(
+            best, scenario, gammas, episodes, seed, label=str(target)
+        )
+        outputs.copy_file(curves, curves_png)
+    trained_with = load_policy_file(best)["card"].get("versions")
     config = json.loads((run / "config.json").read_text())
     rows = [r for r in (run / "progress.csv").read_text().strip().splitlines()]
     header, last = rows[0].split(","), rows[-1].split(",")
@@ -116,6 +130,8 @@ def ship(
             f"{config['distribution']} actor, PID gains {pid}, cost limit {config['cost_limit']}",
             f"- last training rollout: {rollout}",
             "- the run's `checkpoints/best.pt` (best evaluation within the cost limit)",
+            f"- trained with {describe(trained_with)}",
+            f"- evaluated with {describe(provenance())}",
             "",
             f"## Evaluation on the same {episodes} seeded episodes (seed {seed})",
             "",
@@ -129,5 +145,7 @@ def ship(
             "",
         ]
     )
-    (dest / f"{name}.md").write_text(card)
+    outputs.write_text(dest / f"{name}_eval.json", json.dumps(results, indent=2) + "\n")
+    outputs.write_text(dest / f"{name}.md", card)
+    outputs.copy_file(best, target)
     return target

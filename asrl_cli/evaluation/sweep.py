@@ -15,6 +15,7 @@ from typing import Any
 
 from rich.progress import Progress
 
+from asrl_cli import outputs
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.cells import Cell, CellResult, run_cells
 from asrl_cli.evaluation.figures import TrainingRange, generalization_figure
@@ -28,6 +29,7 @@ from asrl_cli.evaluation.tables import (
     write_csv,
 )
 from asrl_cli.evaluation.vary import Vary, as_number
+from asrl_cli.provenance import provenance, provenance_columns
 
 ADAPTIVE = "adaptive"
 
@@ -102,6 +104,7 @@ def result_rows(
             "seed": result.summary["seed"],
         }
         row.update(summary_row(result.summary))
+        row.update(provenance_columns(result.summary.get("versions")))  # who computed the cell
         rows.append(row)
     return rows
 
@@ -186,15 +189,15 @@ def training_range(policy: Path, key: str) -> TrainingRange | None:
 def write_outputs(
     out: Path, rows: list[dict], meta: dict[str, Any], policy: Path
 ) -> dict[str, Path]:
-    """sweep.csv, sweep.md, generalization.png and sweep.json in OUT."""
+    """sweep.csv, sweep.md, generalization.png and sweep.json in OUT, each atomically."""
     training = training_range(policy, meta["key"])
     meta = {**meta, "training": training.label.removeprefix("training: ") if training else None}
     metrics = headline_metrics(rows[0], rank=True)
     paths = {"results": write_csv(out / "sweep.csv", rows)}
-    paths["summary"] = out / "sweep.md"
-    paths["summary"].write_text(sweep_markdown(rows, metrics, meta))
+    paths["summary"] = outputs.write_text(out / "sweep.md", sweep_markdown(rows, metrics, meta))
     paths["figure"] = generalization_figure(
         rows, meta["key"], metrics, out / "generalization.png", meta["scenario"], training
     )
-    (out / "sweep.json").write_text(json.dumps({**meta, "kind": "sweep"}, indent=2) + "\n")
+    record = {**meta, "kind": "sweep", "versions": provenance()}
+    outputs.write_text(out / "sweep.json", json.dumps(record, indent=2) + "\n")
     return paths

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from asrl_cli.evaluation.runner import _atomic_write
+from asrl_cli import outputs
 
 SKIP_KEYS = ("cell", "cell_id", "controller", "scenario_sha256", "seed", "episodes")
 
@@ -85,8 +85,7 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_cell_text(row.get(c)) for c in columns])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, buf.getvalue())
+    outputs.write_text(path, buf.getvalue())
     return path
 
 

@@ -14,7 +14,7 @@ dict of tensors and plain Python types only::
         "observation_space": space description (frame-stacked, what the network sees),
         "frame_observation_space": space description (one frame, what the env returns),
         "action_space": space description, "action_heads": {"action": n_a, "gamma": n_g},
-        "versions": {"python", "torch", "numpy", "gymnasium", "asrl"},
+        "versions": asrl_cli.provenance.provenance() (asrl, git commit, library versions),
         "seed": int, "update": int, "steps": int, "created_utc": str,
         "eval": last evaluation metrics (dict) or None,
       },
@@ -30,19 +30,30 @@ again tensors and plain types only.
 
 Both are read with ``torch.load(path, weights_only=True)``: a file that needs anything else to
 unpickle (a crafted pickle with ``__reduce__``, a pickled module object, a numpy array) is
-refused with ``PolicyFileError`` before any of its code can run. All writes go to
-``<path>.tmp`` in the same directory, are flushed and fsynced, then ``os.replace``\\ d over the
-target, so a kill at any moment leaves the previous complete file in place.
+refused with ``PolicyFileError`` before any of its code can run.
+
+Both are sealed: ``torch.save``'s zip archive carries, as its archive comment (the last 76
+bytes), ``asrl-sha256:`` and the hex sha256 of every byte before them -- the tensors, the card,
+the zip's own records. ``torch.load`` reads a sealed file as any other; asrl checks the seal
+first, so a flipped bit anywhere in the file is refused as corrupted and a cut-off file as
+truncated (``PolicyFileError``), before anything is unpickled. The seal is an integrity check,
+not a signature: anyone can seal a file, which is why ``weights_only=True`` stays. Files
+written before asrl sealed them load with an ``UnsealedFileWarning``; ``seal_file`` seals one
+in place without changing a byte of its payload.
+
+All writes go to a temporary file in the same directory, are fsynced, then ``os.replace``\\ d
+over the target (``asrl_cli.outputs``), so a kill at any moment leaves the previous complete
+file in place, and a full disk is a ``NoSpace`` error.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import functools
 import hashlib
-import os
-import platform
+import io
 import random
+import struct
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
@@ -52,46 +63,33 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from asrl_cli import outputs
+from asrl_cli.provenance import provenance
+
 POLICY_FORMAT = "asrl-policy"
 RESUME_FORMAT = "asrl-resume"
 FORMAT_VERSION = 1
 
 
 class PolicyFileError(ValueError):
-    """A policy or resume file is missing, unreadable, unsafe, or not in the asrl format."""
+    """A policy or resume file is missing, unreadable, unsafe, corrupted, truncated, or not in
+    the asrl format."""
+
+
+class UnsealedFileWarning(UserWarning):
+    """A policy or resume file without the checksum seal (written before asrl sealed them)."""
 
 
 # --- atomic writes ---
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write a file atomically: ``write(f)`` into ``<path>.tmp``, fsync, ``os.replace``.
+    """Write a file atomically (``asrl_cli.outputs.write_with``).
 
     :param path: target file.
     :param write: writes the content to the open binary file.
     :return: the target path.
+    :raises outputs.NoSpace: the disk is full (the previous file stays).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-    return path
+    return outputs.write_with(path, write)
 
 
 _PLAIN_SCALARS = (bool, int, float, str, bytes, type(None))
@@ -117,14 +115,135 @@ def check_plain(obj: Any, where: str = "checkpoint") -> None:
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save`` through ``atomic_write``, after ``check_plain``."""
+    """``torch.save``, sealed (``seal``), through ``atomic_write``, after ``check_plain``."""
     check_plain(obj, Path(path).name)
-    return atomic_write(path, lambda f: torch.save(obj, f))
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return outputs.write_bytes(path, seal(buffer.getvalue()))
 
 
 def atomic_write_text(text: str, path: str | Path) -> Path:
     """UTF-8 text through ``atomic_write``."""
-    return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+    return outputs.write_text(path, text)
+
+
+# --- the seal: a sha256 of the whole file in its zip archive comment ---
+SEAL_PREFIX = b"asrl-sha256:"
+SEAL_LENGTH = len(SEAL_PREFIX) + 64
+_ZIP_START = b"PK\x03\x04"  # a local file header: every torch.save archive begins with one
+_ZIP_END = b"PK\x05\x06"  # the end of central directory record
+_ZIP_END_SIZE = 22  # its fixed part; the archive comment and its length close it
+_HEX = frozenset(b"0123456789abcdef")
+
+
+def seal(data: bytes) -> bytes:
+    """``torch.save``'s archive with its seal: the comment length in the end record set to
+    SEAL_LENGTH, then ``asrl-sha256:<hex>`` of everything before the comment.
+
+    :param data: a zip archive without a comment (what ``torch.save`` writes).
+    """
+    if len(data) < _ZIP_END_SIZE or data[-_ZIP_END_SIZE:][:4] != _ZIP_END or data[-2:] != b"\0\0":
+        raise ValueError("not a zip archive without a comment, as torch.save writes it")
+    head = data[:-2] + struct.pack("<H", SEAL_LENGTH)
+    return head + SEAL_PREFIX + hashlib.sha256(head).hexdigest().encode()
+
+
+def check_seal(data: bytes, path: Path, what: str = "policy file") -> bool:
+    """Check a file's seal: True if it is sealed and intact, False if it has none (an
+    archive written before asrl sealed files).
+
+    :param data: the file's bytes.
+    :param path: the file, for messages.
+    :param what: noun for messages.
+    :raises PolicyFileError: corrupted (the sha256 does not match, the seal or the archive's
+        end is damaged), truncated, or not a zip archive at all.
+    """
+    tail = data[-SEAL_LENGTH:]
+    digest = tail[len(SEAL_PREFIX) :]
+    if len(data) > SEAL_LENGTH + _ZIP_END_SIZE and tail.startswith(SEAL_PREFIX):
+        if set(digest) <= _HEX:
+            if hashlib.sha256(data[:-SEAL_LENGTH]).hexdigest().encode() != digest:
+                raise _corrupted(path, what, "its bytes do not match the sha256 it carries")
+            return True
+    size = len(data)
+    if size == 0:
+        raise _truncated(path, what, "it is empty (0 bytes)")
+    if _ZIP_START.startswith(data):
+        raise _truncated(path, what, f"its {size} bytes end inside the first zip header")
+    if not data.startswith(_ZIP_START):
+        raise PolicyFileError(
+            f"refusing to load {what} {path}: it is not a zip archive written by torch.save "
+            "(asrl writes no other kind)"
+        )
+    # the end record sits within the last 64 KiB (its comment is at most 65535 bytes)
+    end = data.rfind(_ZIP_END, max(0, size - _ZIP_END_SIZE - 0xFFFF))
+    if end < 0 or end + _ZIP_END_SIZE > size:
+        raise _truncated(path, what, f"its {size} bytes end before the end of its zip archive")
+    (comment,) = struct.unpack("<H", data[end + _ZIP_END_SIZE - 2 : end + _ZIP_END_SIZE])
+    stop = end + _ZIP_END_SIZE + comment
+    if stop > size:
+        raise _truncated(path, what, f"its zip archive needs {stop} bytes, the file has {size}")
+    if stop < size:
+        raise _corrupted(path, what, f"{size - stop} bytes follow the end of its zip archive")
+    if comment == SEAL_LENGTH or data[end + _ZIP_END_SIZE :].startswith(SEAL_PREFIX[:4]):
+        raise _corrupted(path, what, "its checksum seal is damaged")
+    return False
+
+
+def _corrupted(path: Path, what: str, reason: str) -> PolicyFileError:
+    return PolicyFileError(
+        f"refusing to load {what} {path}: it is corrupted ({reason}); a byte has changed "
+        "since asrl wrote it: copy it again from where it came from"
+    )
+
+
+def _truncated(path: Path, what: str, reason: str) -> PolicyFileError:
+    return PolicyFileError(
+        f"refusing to load {what} {path}: it is truncated ({reason}): an interrupted write, "
+        "copy or download; copy it again from where it came from"
+    )
+
+
+def _read(path: Path, what: str) -> bytes:
+    if not path.is_file():
+        raise PolicyFileError(f"{what} {path} does not exist")
+    try:
+        return path.read_bytes()
+    except OSError as err:
+        raise PolicyFileError(f"cannot read {what} {path}: {err.strerror}") from None
+
+
+def payload_sha256(path: str | Path) -> str:
+    """sha256 of a file's ``torch.save`` archive without its seal: a file and its sealed copy
+    (``seal_file``) have the same one, so results keyed on a policy keep their key. The seal
+    is checked first.
+
+    :raises PolicyFileError: see ``check_seal``.
+    """
+    path = Path(path)
+    data = _read(path, "policy file")
+    if check_seal(data, path):
+        data = data[: -SEAL_LENGTH - 2] + b"\0\0"
+    return hashlib.sha256(data).hexdigest()
+
+
+def seal_file(path: str | Path) -> bool:
+    """Seal a policy or resume file written before asrl sealed them, in place; its payload
+    stays byte for byte. False if it was sealed already.
+
+    :raises PolicyFileError: the file is not a readable asrl policy or resume file.
+    """
+    path = Path(path)
+    data = _read(path, "file")
+    if check_seal(data, path, "file"):
+        return False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnsealedFileWarning)
+        loaded = safe_torch_load(path, "file")
+    if not isinstance(loaded, dict) or loaded.get("format") not in (POLICY_FORMAT, RESUME_FORMAT):
+        raise PolicyFileError(f"{path} is not an asrl policy or resume file")
+    outputs.write_bytes(path, seal(data))
+    return True
 
 
 # --- descriptions for the card ---
@@ -141,26 +260,10 @@ def describe_space(space: gym.Space) -> dict[str, Any]:
     }
 
 
-@functools.cache
-def _versions() -> tuple[tuple[str, str], ...]:
-    try:
-        from importlib.metadata import version
-
-        asrl_version = version("asrl")
-    except Exception:  # not installed as a distribution (e.g. run from a checkout)
-        asrl_version = "unknown"
-    return (
-        ("python", platform.python_version()),
-        ("torch", str(torch.__version__)),  # a TorchVersion, which weights_only refuses
-        ("numpy", str(np.__version__)),
-        ("gymnasium", str(gym.__version__)),
-        ("asrl", asrl_version),
-    )
-
-
-def software_versions() -> dict[str, str]:
-    """Versions of python, torch, numpy, gymnasium and asrl (``"unknown"`` if not installed)."""
-    return dict(_versions())
+def software_versions() -> dict[str, str | bool | None]:
+    """What software writes the card: ``asrl_cli.provenance.provenance()`` (asrl's version, the
+    git commit and whether the tree was dirty, python, torch, numpy, casadi, osqp, gymnasium)."""
+    return provenance()
 
 
 def scenario_record(text: str) -> dict[str, str]:
@@ -235,17 +338,25 @@ def save_policy(
 
 
 def safe_torch_load(path: str | Path, what: str = "policy file") -> Any:
-    """``torch.load(path, weights_only=True)`` with every failure turned into
-    ``PolicyFileError``; nothing in the file can execute code.
+    """Check the file's seal (``check_seal``), then ``torch.load(weights_only=True)`` with
+    every failure turned into ``PolicyFileError``; nothing in the file can execute code. A file
+    without a seal loads with an ``UnsealedFileWarning``.
 
     :param path: file to read.
     :param what: noun for error messages.
     """
     path = Path(path)
-    if not path.is_file():
-        raise PolicyFileError(f"{what} {path} does not exist")
+    data = _read(path, what)
+    if not check_seal(data, path, what):
+        warnings.warn(
+            f"{what} {path} carries no checksum (written before asrl sealed its files), so a "
+            "damaged copy would go unnoticed; seal it with `python scripts/seal_policy.py "
+            f"{path}` once you trust it",
+            UnsealedFileWarning,
+            stacklevel=3,
+        )
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as err:  # UnpicklingError, RuntimeError (bad zip), EOFError, ...
         lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
         detail = next((ln for ln in lines if "WeightsUnpickler error" in ln), None)

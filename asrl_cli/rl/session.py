@@ -3,22 +3,56 @@
 `asrl train` is this module plus option parsing. A run directory is named
 `runs/<scenario>-<YYYYmmdd-HHMM>-s<seed>/` and holds the resolved scenario (`scenario.yaml`,
 all `extends` and `--set` applied), so `--resume DIR` needs nothing else.
+
+A run directory is held (`asrl_cli.outputs.claim_dir`) while it trains: a second `--resume`
+of the same run is refused. Training that stops early -- Ctrl-C, or a checkpoint that cannot
+be written (a full disk) -- ends in `TrainingStopped`, which names the run and its last
+checkpoint so the command line can say how to resume.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import gymnasium as gym
 
+from asrl_cli import outputs
 from asrl_cli.envs.factory import compile_file, env_from_compiled
-from asrl_cli.rl.checkpoint import atomic_write_text
+from asrl_cli.rl.checkpoint import PolicyFileError, atomic_write_text, load_resume
 from asrl_cli.rl.ppo import TrainResult, train
 from asrl_cli.scenario.training import TrainConfig
 
 RESOLVED = "scenario.yaml"
+RUN_SPACE_BYTES = 16 << 20
+"""Free space asked before training: config, scenario, three checkpoints and the first logs
+(the shipped policies' checkpoints are 0.1-0.2 MB each, resume.pt about three times that)."""
+
+
+class TrainingStopped(Exception):
+    """Training ended before its last update; the run resumes from its last checkpoint.
+
+    :param run_dir: the run directory.
+    :param reason: what stopped it, for people.
+    :param interrupted: True for Ctrl-C (exit 130), False for an output error (exit 2).
+    """
+
+    def __init__(self, run_dir: Path, reason: str, interrupted: bool):
+        super().__init__(reason)
+        self.run_dir, self.reason, self.interrupted = run_dir, reason, interrupted
+
+    def checkpoint(self) -> tuple[Path, int, int] | None:
+        """(resume.pt, its update, its env steps), or None before the first update finished."""
+        path = self.run_dir / "checkpoints" / "resume.pt"
+        if not path.is_file():
+            return None
+        try:
+            state = load_resume(path)
+        except PolicyFileError:
+            return None
+        return path, int(state["update"]), int(state["global_step"])
 
 
 class ScenarioEnvs:
@@ -49,12 +83,14 @@ def start(
     scenario: str, overrides: Sequence[str], root: Path, progress: bool = True
 ) -> TrainResult:
     """Train a scenario from scratch with its `training:` block (after overrides)."""
+    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs", create=True)
     compiled = compile_file(scenario, overrides)
     config: TrainConfig = compiled.spec.training
     run = new_run_dir(root, compiled.name, config.seed)
-    atomic_write_text(compiled.loaded.text, run / RESOLVED)
-    envs = ScenarioEnvs(run / RESOLVED)
-    return train(envs, config, run, scenario_text=compiled.loaded.text, progress=progress)
+    with _held(run):
+        atomic_write_text(compiled.loaded.text, run / RESOLVED)
+        envs = ScenarioEnvs(run / RESOLVED)
+        return train(envs, config, run, scenario_text=compiled.loaded.text, progress=progress)
 
 
 def resume(run: Path, total_steps: int | None = None, progress: bool = True) -> TrainResult:
@@ -67,6 +103,24 @@ def resume(run: Path, total_steps: int | None = None, progress: bool = True) -> 
     if total_steps is not None:
         config = compiled.spec.training.replace(total_steps=total_steps)
     envs = ScenarioEnvs(resolved)
-    return train(
-        envs, config, run, scenario_text=compiled.loaded.text, resume=True, progress=progress
-    )
+    with _held(run):
+        return train(
+            envs, config, run, scenario_text=compiled.loaded.text, resume=True, progress=progress
+        )
+
+
+@contextmanager
+def _held(run: Path) -> Iterator[None]:
+    """Hold the run directory while it trains; an early stop becomes TrainingStopped."""
+    with outputs.claim_dir(run, command="asrl train", need_bytes=RUN_SPACE_BYTES, label="run"):
+        try:
+            yield
+        except KeyboardInterrupt:
+            raise TrainingStopped(run, "interrupted", interrupted=True) from None
+        except OSError as exc:  # a log line or a checkpoint the disk had no room for
+            if not outputs.is_no_space(exc):
+                raise
+            reason = str(outputs.no_space(Path(exc.filename or run), exc))
+            raise TrainingStopped(run, reason, interrupted=False) from None
+        except outputs.OutputError as exc:
+            raise TrainingStopped(run, str(exc), interrupted=False) from None

@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
 
+from asrl_cli import outputs
 from asrl_cli.worlds.raceline import Raceline
 from asrl_cli.worlds.track import FloatArray, Track, TrackError, drop_duplicate_points
 
@@ -481,9 +482,7 @@ def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float = 0.25) 
             for (x, y), a, b in zip(xy, wl, wr, strict=True)
         ),
     ]
-    out = Path(path)
-    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return out
+    return outputs.write_text(Path(path), "\n".join(lines) + "\n")
 
 
 # ---------------------------------------------------------------------------- CSV
@@ -619,13 +618,14 @@ def write_centerline_csv(
     xy = track.position(s)
     wl, wr = track.widths(s)
     out = Path(path)
-    np.savetxt(
-        out,
-        np.column_stack([xy, wr, wl]),
-        fmt="%.6f",
-        delimiter=delimiter,
-        header=delimiter.join(["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"]),
-    )
+    with outputs.replacing(out) as tmp:
+        np.savetxt(
+            tmp,
+            np.column_stack([xy, wr, wl]),
+            fmt="%.6f",
+            delimiter=delimiter,
+            header=delimiter.join(["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"]),
+        )
     return out
 
 
@@ -699,13 +699,14 @@ def write_raceline_csv(raceline: Raceline, path: str | Path, *, convention: str 
         raceline.a,
     ]
     out = Path(path)
-    np.savetxt(
-        out,
-        np.column_stack(cols),
-        fmt="%.7f",
-        delimiter="; ",
-        header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2",
-    )
+    with outputs.replacing(out) as tmp:
+        np.savetxt(
+            tmp,
+            np.column_stack(cols),
+            fmt="%.7f",
+            delimiter="; ",
+            header="s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2",
+        )
     return out
 
 

@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import PathPatch
 from matplotlib.path import Path as MplPath
 
+from asrl_cli.outputs import save_figure
 from asrl_cli.worlds.raceline import Raceline
 from asrl_cli.worlds.track import Track
 
@@ -91,10 +92,7 @@ def plot_track(
         or f"{track.name}: {info['length_m']:.1f} m, width {info['width_total_m'][0]:.2f}"
         f"-{info['width_total_m'][1]:.2f} m, min radius {info['min_radius_m']:.2f} m"
     )
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
-    return out
+    return save_figure(fig, Path(out_png), dpi=dpi)
 
 
 __all__ = ["plot_track"]
