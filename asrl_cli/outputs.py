@@ -477,6 +477,7 @@ def claim_dir(
     if os.path.lexists(path) and not path.is_dir():
         raise OutputError(f"{label} {path} is a file, not a directory: give a directory")
     _check_route(path, label)
+    _check_space(path, label, need_bytes)
     created = _make_dir(path, label)
     try:
         lock = _Lock(path / LOCK_NAME, path, label, command)
@@ -486,7 +487,6 @@ def claim_dir(
         raise
     claim = Claim(path, "dir", created, command)
     try:
-        _check_space(path, label, need_bytes)
         yield claim
     except BaseException as exc:
         claim._abandon()
@@ -512,12 +512,12 @@ def claim_file(
     if not path.name or path.name in (".", ".."):
         raise OutputError(f"{label} {path}: give a file name")
     _check_route(path, label)
+    _check_space(path, label, need_bytes)
     if not path.parent.is_dir():
         _make_dir(path.parent, label)
     lock = _Lock(path.with_name(f".{path.name}{LOCK_NAME}"), path, label, command)
     claim = Claim(path, "file", False, command)
     try:
-        _check_space(path, label, need_bytes)
         yield claim
     finally:
         lock.release()

@@ -123,3 +123,6 @@ def describe(record: dict[str, Any] | None) -> str:
         head += " (no git commit recorded)"
     parts = [f"{key} {record[key]}" for key in ("python", *LIBRARIES) if record.get(key)]
     return ", ".join([head, *parts])
+
+
+_record()  # at import, i.e. when a command starts: the code as it was loaded, not as it is later

@@ -173,7 +173,8 @@ def check_seal(data: bytes, path: Path, what: str = "policy file") -> bool:
     if not data.startswith(_ZIP_START):
         raise PolicyFileError(
             f"refusing to load {what} {path}: it is not a zip archive written by torch.save "
-            "(asrl writes no other kind)"
+            "(asrl writes no other kind), so it is not unpickled at all, not even with "
+            "weights_only=True"
         )
     # the end record sits within the last 64 KiB (its comment is at most 65535 bytes)
     end = data.rfind(_ZIP_END, max(0, size - _ZIP_END_SIZE - 0xFFFF))

@@ -1,0 +1,445 @@
+"""Outputs as a careless user or a full disk meets them: `--out` refused before any episode or
+update runs, one writer per output, nothing half-written, old results never passed off as new,
+and Ctrl-C telling what was kept."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from asrl_cli import outputs
+from asrl_cli.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+POLICY = ROOT / "policies" / "navigation.pt"
+runner = CliRunner()
+EVAL = ["eval", "--scenario", "navigation", "--gamma", "0.5", "--seed", "1"]
+TINY_TRAIN = [
+    "--no-progress",
+    *("--set", "training.num_envs=1", "--set", "training.rollout_workers=0"),
+    *("--set", "training.steps_per_env=64", "--set", "training.minibatches=1"),
+    *("--set", "training.epochs=1", "--set", "training.eval_every_updates=1000"),
+    *("--set", "training.eval_episodes=1"),
+]
+
+
+def run(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def leftovers(directory: Path) -> list[str]:
+    """Temporary files, staging directories and lock files anywhere under `directory`."""
+    found = []
+    for path in directory.rglob("*"):
+        name = path.name
+        if ".part" in name or name.endswith(".tmp") or name.startswith(".tmp-"):
+            found.append(str(path))
+        elif name in (outputs.STAGING, outputs.LOCK_NAME) or name.endswith(outputs.LOCK_NAME):
+            found.append(str(path))
+    return found
+
+
+def snapshot(directory: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(directory)): p.read_bytes() for p in directory.rglob("*") if p.is_file()
+    }
+
+
+def cli_process(*args: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(
+        [sys.executable, "-m", "asrl_cli.cli", *map(str, args)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_for(condition, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the command ended early: {proc.communicate()}")
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Fail the test if anything compiles a scenario (which every episode and update needs)."""
+    import asrl_cli.envs.factory as factory
+    import asrl_cli.rl.session as session
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a scenario was compiled before --out was checked")
+
+    monkeypatch.setattr(factory, "compile_file", refuse)
+    monkeypatch.setattr(session, "compile_file", refuse)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """A finished two-update training run (for plot and ship)."""
+    runs = tmp_path_factory.mktemp("runs")
+    result = run("train", "navigation", "--steps", "128", "--runs", runs, *TINY_TRAIN)
+    assert result.exit_code == 0, result.output
+    (directory,) = runs.iterdir()
+    return directory
+
+
+# ------------------------------------------------------------------ --out checked first
+
+
+def _commands(tmp: Path, run_dir: Path, bad_dir: Path, bad_file: Path) -> dict[str, list]:
+    """Every command that writes, with an output that cannot be what it needs."""
+    csv = tmp / "centerline.csv"
+    csv.write_text("0,0,1,1\n")
+    return {
+        "eval": [*EVAL, "--episodes", "1", "--out", bad_dir],
+        "grid": ["grid", "navigation", "--gammas", "1", "--episodes", "1", "--out", bad_dir],
+        "sweep": [
+            *("sweep", "--policy", POLICY, "--scenario", "navigation"),
+            *("--vary", "world.n_agents=3", "--episodes", "1", "--out", bad_dir),
+        ],
+        "report": ["report", run_dir, "--out", bad_dir],
+        "train": ["train", "navigation", "--runs", bad_dir, *TINY_TRAIN],
+        "render": ["render", "--scenario", "navigation", "--gamma", "0.5", "--out", bad_file],
+        "plot": ["plot", run_dir, "--out", bad_file],
+        "track show": ["track", "show", ROOT / "tracks" / "oval.yaml", "--out", bad_file],
+        "track import": ["track", "import", csv, "--out", bad_file],
+        "docs": ["docs", "--out", bad_file],
+    }
+
+
+COMMANDS = ["eval", "grid", "sweep", "report", "train", "render", "plot", "track show"]
+COMMANDS += ["track import", "docs"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_an_output_of_the_wrong_kind_is_refused_first(command, tmp_path, run_dir, no_compile):
+    a_file = tmp_path / "taken.txt"
+    a_file.write_text("keep me")
+    a_dir = tmp_path / "a_directory"
+    a_dir.mkdir()
+    args = _commands(tmp_path, run_dir, bad_dir=a_file, bad_file=a_dir)[command]
+    result = run(*args)
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert "a file, not a directory" in result.output or "is a directory" in result.output
+    assert a_file.read_text() == "keep me" and list(a_dir.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_an_output_under_a_regular_file_is_refused_first(command, tmp_path, run_dir, no_compile):
+    a_file = tmp_path / "taken.txt"
+    a_file.write_text("keep me")
+    args = _commands(tmp_path, run_dir, a_file / "out", a_file / "out.png")[command]
+    result = run(*args)
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert f"{a_file} is a file, not a directory, so nothing can be created" in result.output
+
+
+def test_ship_into_a_file_named_like_the_policies_directory_is_refused(
+    tmp_path, run_dir, monkeypatch, no_compile
+):
+    monkeypatch.chdir(tmp_path)
+    Path("policies").write_text("not a directory")
+    result = run("ship", run_dir, "--name", "nav", "--scenario", "navigation", "--episodes", "1")
+    assert result.exit_code == 2, result.output
+    assert "policies is a file" in result.output and "Traceback" not in result.output
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc")
+def test_an_output_in_proc_is_refused_before_the_run(tmp_path, no_compile):
+    result = run(*EVAL, "--episodes", "1", "--out", "/proc/asrl-out")
+    assert result.exit_code == 2, result.output
+    assert "/proc/asrl-out: cannot create a directory there" in result.output
+    result = run("train", "navigation", "--runs", "/proc/asrl-runs", *TINY_TRAIN)
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+
+
+def test_no_room_for_the_first_write_is_refused_before_the_run(tmp_path, monkeypatch, no_compile):
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(outputs.shutil, "disk_usage", lambda _: usage._replace(free=4096))
+    result = run(*EVAL, "--episodes", "1", "--out", tmp_path / "out")
+    assert result.exit_code == 2, result.output
+    assert "only 0.0 MiB free" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------ one writer per output
+
+
+def test_a_second_writer_of_the_same_out_is_refused(tmp_path):
+    out = tmp_path / "out"
+    with outputs.claim_dir(out, command="asrl grid"):
+        result = run(*EVAL, "--episodes", "1", "--out", out)
+        assert result.exit_code == 2, result.output
+        assert f"is being written by another asrl command (asrl grid, pid {os.getpid()}" in (
+            result.output
+        )
+        assert not (out / "summary.json").exists()
+        with pytest.raises(outputs.OutputBusy):
+            with outputs.claim_file(tmp_path / "a.png", command="asrl plot"):
+                with outputs.claim_file(tmp_path / "a.png", command="asrl plot"):
+                    pass
+    assert not (out / outputs.LOCK_NAME).exists()  # released and removed on exit
+    assert run(*EVAL, "--episodes", "1", "--out", out).exit_code == 0
+
+
+def test_a_stale_lock_of_a_dead_process_does_not_block(tmp_path):
+    out = tmp_path / "out"
+    code = (
+        "import sys, time\nfrom asrl_cli import outputs\n"
+        f"claim = outputs.claim_dir({str(out)!r}, command='asrl eval')\nclaim.__enter__()\n"
+        "print('held', flush=True)\ntime.sleep(120)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    holder = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline().strip() == b"held"
+        with pytest.raises(outputs.OutputBusy, match=f"pid {holder.pid}"):
+            with outputs.claim_dir(out, command="asrl eval"):
+                pass
+    finally:
+        holder.kill()  # SIGKILL: no clean-up, the lock file stays behind
+        holder.wait()
+    assert (out / outputs.LOCK_NAME).exists()
+    with outputs.claim_dir(out, command="asrl eval"):
+        pass  # the kernel dropped the dead process's flock
+    assert not (out / outputs.LOCK_NAME).exists()
+
+
+# ------------------------------------------------------------------ never half-written
+
+
+def _half_write_then_enospc(monkeypatch, when=lambda path: True) -> list[Path]:
+    """Temporary files whose writes stop halfway with ENOSPC (when `when(target)`)."""
+    hit: list[Path] = []
+    real_open = outputs._open_new
+
+    class Full:
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, data):
+            self.f.write(data[: len(data) // 2])
+            self.f.flush()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.f.close()
+
+    def opener(tmp: Path):
+        f = real_open(tmp)
+        if not when(tmp):
+            return f
+        hit.append(tmp)
+        return Full(f)
+
+    monkeypatch.setattr(outputs, "_open_new", opener)
+    return hit
+
+
+def test_a_full_disk_mid_write_keeps_the_old_results_and_marks_out(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    assert run(*EVAL, "--episodes", "2", "--out", out).exit_code == 0
+    before = snapshot(out)
+    # the results fail, not the INCOMPLETE marker written before the first episode
+    hit = _half_write_then_enospc(monkeypatch, lambda tmp: outputs.INCOMPLETE not in tmp.name)
+    result = run(*EVAL, "--episodes", "3", "--out", out)
+    assert hit, "no write was attempted"
+    assert result.exit_code == 2, result.output
+    assert "no space left on device writing" in result.output
+    assert "marked incomplete" in result.output and "Traceback" not in result.output
+    after = snapshot(out)
+    assert after.pop(outputs.INCOMPLETE).startswith(b"asrl eval")
+    assert after == before  # the old results, whole
+    assert leftovers(out) == []
+    monkeypatch.undo()
+    assert run(*EVAL, "--episodes", "3", "--out", out).exit_code == 0
+    assert not (out / outputs.INCOMPLETE).exists()
+    assert json.loads((out / "summary.json").read_text())["episodes"] == 3
+
+
+def test_a_full_disk_in_a_new_out_leaves_nothing(tmp_path, monkeypatch):
+    out = tmp_path / "new" / "out"
+    _half_write_then_enospc(monkeypatch)
+    result = run(*EVAL, "--episodes", "1", "--out", out)
+    assert result.exit_code == 2 and "no space left on device" in result.output, result.output
+    assert not out.exists()
+
+
+def test_a_full_disk_while_training_keeps_the_last_checkpoint(tmp_path, monkeypatch):
+    from asrl_cli.rl.checkpoint import load_resume
+
+    writes: list[str] = []
+
+    def second_resume(tmp: Path) -> bool:
+        writes.append(tmp.name)
+        return sum(".resume." in w for w in writes) == 2  # the second update's resume.pt
+
+    _half_write_then_enospc(monkeypatch, second_resume)
+    runs = tmp_path / "runs"
+    result = run("train", "navigation", "--steps", "256", "--runs", runs, *TINY_TRAIN)
+    assert result.exit_code == 2, result.output
+    (run_dir,) = runs.iterdir()
+    assert f"no space left on device writing {run_dir / 'checkpoints' / 'resume.pt'}" in (
+        result.output
+    )
+    assert f"resume with:\n  asrl train --resume {run_dir}" in result.output
+    assert "Traceback" not in result.output
+    assert load_resume(run_dir / "checkpoints" / "resume.pt")["update"] == 1
+    assert leftovers(run_dir) == []
+
+
+def test_atomic_writes_leave_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    target = tmp_path / "results.csv"
+    target.write_text("old\n")
+    _half_write_then_enospc(monkeypatch)
+    with pytest.raises(outputs.NoSpace, match="no space left on device writing"):
+        outputs.write_text(target, "new\n" * 1000)
+    assert target.read_text() == "old\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]
+    monkeypatch.undo()
+    with pytest.raises(KeyboardInterrupt):
+        with outputs.replacing(target) as tmp:
+            tmp.write_text("half")
+            raise KeyboardInterrupt
+    assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]
+
+
+def _unshare_available() -> bool:
+    if not shutil.which("unshare"):
+        return False
+    probe = "mkdir -p /tmp/.asrl-probe && mount -t tmpfs -o size=64k tmpfs /tmp/.asrl-probe"
+    done = subprocess.run(["unshare", "-Urm", "sh", "-c", probe], capture_output=True)
+    return done.returncode == 0
+
+
+def _in_tiny_tmpfs(tmp_path: Path, size: str, script: str) -> subprocess.CompletedProcess:
+    """Run `script` with $M a fresh tmpfs of `size` (its own mount namespace) and $ASRL the
+    command line."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    asrl = shlex.join([sys.executable, "-m", "asrl_cli.cli"])
+    text = f"set -u\nM={shlex.quote(str(mount))}\nASRL={shlex.quote(asrl)}\n"
+    text += f"mount -t tmpfs -o size={size} tmpfs $M\n{script}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        ["unshare", "-Urm", "sh", "-c", text],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+needs_tmpfs = pytest.mark.skipif(
+    not _unshare_available(), reason="needs `unshare -Urm` to mount a tiny tmpfs"
+)
+
+
+@needs_tmpfs
+def test_a_full_tmpfs_is_refused_before_the_run(tmp_path):
+    eval_args = shlex.join([*EVAL, "--episodes", "2", "--out"])
+    script = (
+        "dd if=/dev/zero of=$M/fill bs=4k 2>/dev/null\n"
+        f"$ASRL {eval_args} $M/out >/dev/null\nrc=$?\nls -A $M\nexit $rc\n"
+    )
+    done = _in_tiny_tmpfs(tmp_path, "1m", script)
+    assert done.returncode == 2, done
+    assert "free on its file system" in done.stderr and "Traceback" not in done.stderr
+    assert done.stdout.split() == ["fill"]  # no OUT, no temporary file
+
+
+@needs_tmpfs
+def test_a_disk_that_fills_during_the_run_keeps_the_old_results(tmp_path):
+    eval_args = shlex.join([*EVAL, "--episodes", "40", "--out"])
+    script = (
+        "mkdir $M/out && echo old > $M/out/summary.json && echo old > $M/out/episodes.csv\n"
+        f"$ASRL {eval_args} $M/out >/dev/null &\npid=$!\n"
+        "while [ ! -e $M/out/INCOMPLETE ]; do sleep 0.05; done\n"
+        "dd if=/dev/zero of=$M/fill bs=4k 2>/dev/null\n"
+        "wait $pid\nrc=$?\ncat $M/out/summary.json $M/out/episodes.csv\nls -A $M/out\nexit $rc\n"
+    )
+    done = _in_tiny_tmpfs(tmp_path, "2m", script)
+    assert done.returncode == 2, done
+    assert "no space left on device writing" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+    lines = done.stdout.split()
+    assert lines[:2] == ["old", "old"]  # the earlier results, whole
+    assert sorted(lines[2:]) == ["INCOMPLETE", "episodes.csv", "summary.json"]
+
+
+# ------------------------------------------------------------------ Ctrl-C
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_ctrl_c_of_eval_keeps_old_results_marked_and_holds_out_meanwhile(tmp_path):
+    out = tmp_path / "out"
+    assert run(*EVAL, "--episodes", "1", "--record", "1", "--out", out).exit_code == 0
+    before = snapshot(out)
+    proc = cli_process(*EVAL, "--episodes", "500", "--out", out)
+    try:
+        wait_for(lambda: (out / outputs.INCOMPLETE).exists(), 180, proc)
+        second = run(*EVAL, "--episodes", "1", "--out", out)  # while the first one runs
+        assert second.exit_code == 2, second.output
+        assert f"being written by another asrl command (asrl eval, pid {proc.pid}" in (
+            second.output
+        )
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "interrupted: no results were written" in stderr
+    assert f"{out} is marked incomplete" in stderr and "Traceback" not in stderr
+    after = snapshot(out)
+    assert after.pop(outputs.INCOMPLETE)
+    assert after == before and leftovers(out) == []
+    refused = run("report", out, "--out", tmp_path / "report")
+    assert refused.exit_code == 2 and "is marked incomplete" in refused.output, refused.output
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_ctrl_c_of_train_prints_the_checkpoint_and_the_resume_command(tmp_path):
+    runs = tmp_path / "runs"
+    proc = cli_process("train", "navigation", "--steps", "1280", "--runs", runs, *TINY_TRAIN)
+    try:
+        wait_for(lambda: any(runs.glob("*/checkpoints/resume.pt")), 300, proc)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    (run_dir,) = runs.iterdir()
+    assert f"interrupted: the last checkpoint is {run_dir / 'checkpoints' / 'resume.pt'}" in stderr
+    assert "Traceback" not in stderr and leftovers(run_dir) == []
+    command = stderr.strip().splitlines()[-1].strip()
+    assert command == shlex.join(["asrl", "train", "--resume", str(run_dir)])
+    resumed = run(*shlex.split(command)[1:], "--no-progress")  # the printed command, as is
+    assert resumed.exit_code == 0, resumed.output
+    updates = (run_dir / "progress.csv").read_text().strip().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in updates] == list(range(1, 21))
