@@ -313,6 +313,65 @@ def test_a_full_disk_while_training_keeps_the_last_checkpoint(tmp_path, monkeypa
     assert leftovers(run_dir) == []
 
 
+GRID = ["grid", "navigation", "--gammas", "2", "--episodes", "1"]
+
+
+def test_an_interrupted_grid_is_marked_until_a_rerun_finishes_it(tmp_path, monkeypatch):
+    from asrl_cli.evaluation import cells
+
+    out = tmp_path / "grid"
+    real, ran = cells.execute_cell, []
+
+    def second_cell_interrupted(*args, **kwargs):
+        ran.append(args[1])
+        if len(ran) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cells, "execute_cell", second_cell_interrupted)
+    result = run(*GRID, "--out", out)
+    assert result.exit_code == 130, result.output
+    assert f"{out} is marked incomplete" in result.output and "Traceback" not in result.output
+    assert (out / outputs.INCOMPLETE).read_text().startswith("asrl grid")
+    assert not (out / "results.csv").exists()
+    assert [p.name for p in (out / "cells").iterdir()] == [ran[0]]  # the finished cell, whole
+    refused = run("report", out, "--out", tmp_path / "report")
+    assert refused.exit_code == 2 and "marked incomplete" in refused.output
+    monkeypatch.undo()
+    assert run(*GRID, "--out", out).exit_code == 0
+    assert not (out / outputs.INCOMPLETE).exists() and (out / "results.csv").is_file()
+    assert leftovers(out) == []
+
+
+def test_a_full_disk_in_a_grid_cell_is_exit_2_and_leaves_no_half_cell(tmp_path, monkeypatch):
+    out = tmp_path / "grid"
+    _half_write_then_enospc(monkeypatch, lambda tmp: tmp.name.startswith(".episodes."))
+    result = run(*GRID, "--out", out)
+    assert result.exit_code == 2, result.output
+    assert "no space left on device writing" in result.output
+    assert "marked incomplete" in result.output and "Traceback" not in result.output
+    assert list((out / "cells").glob("*/summary.json")) == [] and leftovers(out) == []
+
+
+def test_a_full_disk_leaves_no_half_row_in_progress_csv(tmp_path, monkeypatch):
+    from asrl_cli.rl import ppo
+
+    progress = ppo._ProgressCSV(tmp_path / "progress.csv", keep_until=None)
+    progress.append({"update": 1, "steps": 64})
+    before = (tmp_path / "progress.csv").read_bytes()
+    real_write = os.write
+
+    def half(fd, data):
+        real_write(fd, data[: len(data) // 2])
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(ppo.os, "write", half)
+    with pytest.raises(OSError):
+        progress.append({"update": 2, "steps": 128})
+    monkeypatch.undo()
+    assert (tmp_path / "progress.csv").read_bytes() == before
+
+
 def test_atomic_writes_leave_the_old_file_and_no_temporary(tmp_path, monkeypatch):
     target = tmp_path / "results.csv"
     target.write_text("old\n")
@@ -429,12 +488,17 @@ def test_ctrl_c_of_train_prints_the_checkpoint_and_the_resume_command(tmp_path):
     proc = cli_process("train", "navigation", "--steps", "1280", "--runs", runs, *TINY_TRAIN)
     try:
         wait_for(lambda: any(runs.glob("*/checkpoints/resume.pt")), 300, proc)
+        (run_dir,) = runs.iterdir()
+        second = run("train", "--resume", run_dir, "--no-progress")  # while it trains
+        assert second.exit_code == 2, second.output
+        assert f"run {run_dir} is being written by another asrl command (asrl train" in (
+            second.output
+        )
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert proc.returncode == 130, stderr
-    (run_dir,) = runs.iterdir()
     assert f"interrupted: the last checkpoint is {run_dir / 'checkpoints' / 'resume.pt'}" in stderr
     assert "Traceback" not in stderr and leftovers(run_dir) == []
     command = stderr.strip().splitlines()[-1].strip()

@@ -37,7 +37,9 @@ from asrl_cli import outputs
 from asrl_cli.evaluation.runner import Controller
 
 VIDEOS = "videos"  # the videos' directory in an eval's OUT and in a cell's directory
-VIDEO_BYTES = 4 << 20  # disk asked per video before recording starts (an estimate)
+VIDEO_BYTES = 8 << 20
+"""Disk asked per video before a command starts: about 16 KB a frame (measured: 0.16 MB for an
+11-step navigation GIF, 1.35 MB for an 86-step racing one), so about 500 frames."""
 STRIP_WIDTH_PX = 320  # keeps a 480 px scene's frame width a multiple of 16 (video codecs)
 FALLBACK_FPS = 10.0  # when the env tells neither its step duration nor a render_fps
 _DPI = 100

@@ -380,10 +380,19 @@ class _ProgressCSV:
                 cells.append(repr(value))
             else:
                 cells.append(str(value))
-        with open(self.path, "a") as f:
-            f.write(",".join(cells) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        line = (",".join(cells) + "\n").encode()
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+        try:
+            size = os.fstat(fd).st_size
+            try:
+                while line:
+                    line = line[os.write(fd, line) :]
+                os.fsync(fd)
+            except OSError:  # a full disk: no half row for the resume to misread
+                os.ftruncate(fd, size)
+                raise
+        finally:
+            os.close(fd)
 
 
 class _LiveDisplay:
