@@ -408,6 +408,7 @@ def train(
 ) -> None:
     """Train an ASRL policy (PPO + PID-Lagrangian) with the scenario's `training:` block."""
     from asrl_cli.rl import session
+    from asrl_cli.scenario.loader import OptionOverride
 
     if resume is not None:
         if scenario is not None or set_:
@@ -418,9 +419,9 @@ def train(
             raise ValueError("give a scenario to train, or --resume RUN_DIR")
         overrides = list(set_ or [])
         if steps is not None:
-            overrides.append(f"training.total_steps={steps}")
+            overrides.append(OptionOverride(f"training.total_steps={steps}", f"--steps {steps}"))
         if seed is not None:
-            overrides.append(f"training.seed={seed}")
+            overrides.append(OptionOverride(f"training.seed={seed}", f"--seed {seed}"))
         result = session.start(scenario, overrides, runs, progress=progress)
     best = result.best_eval or {}
     ret, cost = best.get("return_mean", float("nan")), best.get("cost_mean", float("nan"))

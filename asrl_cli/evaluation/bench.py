@@ -9,6 +9,7 @@ import numpy as np
 
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.runner import BuiltinController
+from asrl_cli.scenario.loader import OptionOverride
 
 
 def decisions_per_rl_step(env) -> int:
@@ -34,7 +35,11 @@ def bench_scenario(
     and is widened to the count where it does not. Also counts how often the ego's barrier is
     negative: the other robots do not move as the filter predicts (zero input)."""
     mode = "optimal_decay" if od_cbf else "fixed"
-    over = [*overrides, f"safety.class_k.gamma={mode}", f"safety.class_k.value={gamma}"]
+    over = [
+        *overrides,
+        OptionOverride(f"safety.class_k.gamma={mode}", f"--gamma {gamma}"),
+        OptionOverride(f"safety.class_k.value={gamma}", f"--gamma {gamma}"),
+    ]
     base = compile_file(scenario, over)
     racing = base.spec.world.kind == "racing"
     capacity = base.max_opponents + 1 if racing else base.max_agents
@@ -43,11 +48,14 @@ def bench_scenario(
         if n <= capacity:
             compiled = base
         elif racing:
-            compiled = compile_file(scenario, [*over, f"agents.opponents.max_count={n - 1}"])
+            widen = [OptionOverride(f"agents.opponents.max_count={n - 1}", f"--agents {n}")]
+            compiled = compile_file(scenario, [*over, *widen])
         else:
-            compiled = compile_file(
-                scenario, [*over, f"world.n_agents={n}", f"world.max_agents={n}"]
-            )
+            widen = [
+                OptionOverride(f"world.n_agents={n}", f"--agents {n}"),
+                OptionOverride(f"world.max_agents={n}", f"--agents {n}"),
+            ]
+            compiled = compile_file(scenario, [*over, *widen])
         env = env_from_compiled(compiled)
         controller = BuiltinController(env)
         rl_times, sim_steps, negative, decisions = [], 0, 0, 0

@@ -44,6 +44,7 @@ from rich.progress import Progress
 
 from asrl_cli.child_process import die_with_parent
 from asrl_cli.evaluation.backends import Backend
+from asrl_cli.evaluation.controllers import nominal_override
 from asrl_cli.evaluation.runner import (
     EpisodeRecord,
     episode_seeds,
@@ -108,7 +109,7 @@ def controller_overrides(controller: dict[str, Any]) -> list[str]:
 
 def setting_overrides(cell: Cell) -> list[str]:
     """The scenario setting's overrides: the cell's own, then the racing nominal."""
-    extra = [f"agents.ego.nominal.kind={cell.nominal}"] if cell.nominal else []
+    extra = [nominal_override(cell.nominal)] if cell.nominal else []
     return [*cell.overrides, *extra]
 
 

@@ -18,6 +18,11 @@ from typing import Protocol
 import gymnasium as gym
 import numpy as np
 
+ADAPTIVE_NEEDS_A_CONTROLLER = (
+    "the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy "
+    "(or set safety.class_k.gamma: fixed with a value)"
+)
+
 
 class Controller(Protocol):
     def reset(self, seed: int | None = None) -> None: ...  # at each episode start
@@ -35,7 +40,7 @@ class BuiltinController:
         self.env = env.unwrapped
         self.heads = self.env.action_heads
         if self.heads.get("gamma"):
-            raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
+            raise ValueError(ADAPTIVE_NEEDS_A_CONTROLLER)
 
     def reset(self, seed: int | None = None) -> None:
         pass

@@ -152,14 +152,18 @@ def _lookup(data: Any, key: str) -> Any:
 
 def training_range(policy: Path, key: str) -> TrainingRange | None:
     """What the policy's training scenario (from its card) had at `key`, if it is numeric."""
-    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
 
     from asrl_cli.rl.checkpoint import load_policy_file
+    from asrl_cli.scenario.yaml_bounds import bounded_yaml
 
     text = load_policy_file(policy)["card"].get("scenario", {}).get("text", "")
     if not text:
         return None
-    value = _lookup(YAML(typ="safe").load(text), key)
+    try:  # the card's copy of the scenario is read within the same limits as any scenario
+        value = _lookup(bounded_yaml().load(text), key)
+    except (YAMLError, RecursionError):
+        return None
     if isinstance(value, bool):
         return None
     if isinstance(value, int | float):

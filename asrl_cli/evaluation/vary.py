@@ -13,6 +13,8 @@ import math
 import re
 from dataclasses import dataclass
 
+from asrl_cli.scenario.loader import OptionOverride
+
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*$")
 MAX_VALUES = 1000
 
@@ -34,7 +36,8 @@ class Setting:
 
     @property
     def overrides(self) -> list[str]:
-        return [f"{k}={v}" for k, v in self.values]
+        """One override per varied key; a problem in one is reported against `--vary`."""
+        return [OptionOverride(f"{k}={v}", f"--vary {k}={v}") for k, v in self.values]
 
 
 DEFAULT_SETTING = Setting("default", ())

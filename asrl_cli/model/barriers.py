@@ -117,6 +117,9 @@ def compile_barrier(
     else:
         x_o_next = other_model.step_fn(x_o, ca.DM.zeros(other_model.nu), theta_o)
     h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
+    if not ca.depends_on(h_next, u):
+        ctx.error((*path, "h"), _no_input_reason(h, x_e, ego_model))
+        return None
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
     row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [h, h_next, grad.T])
@@ -132,6 +135,18 @@ def compile_barrier(
         value_fn=value_fn,
         row_fn=row_fn,
         affine_in_u=not ca.depends_on(grad, u),
+    )
+
+
+def _no_input_reason(h: ca.SX, x_e: ca.SX, model: CompiledModel) -> str:
+    """Why a barrier whose one-step value ignores the input cannot be enforced, and what helps."""
+    if not ca.depends_on(h, x_e):
+        return "does not depend on the ego's state: the filter has nothing to enforce"
+    return (
+        f"h(x+) does not depend on the input after one {model.integrator} step of "
+        f"{model.dt_s:g} s of model '{model.name}' (relative degree above one for this step), so "
+        "its CBF row would constrain nothing; use integrator: rk4, sub-steps (dynamics dt_s) or "
+        "a higher-order barrier (with the velocity, like the shipped collision barrier)"
     )
 
 

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import casadi as ca
+import numpy as np
 
 from asrl_cli.scenario.errors import Problem, ScenarioError
 from asrl_cli.scenario.expressions import (
@@ -36,16 +37,28 @@ class CompileContext:
         self.problems.append(Problem(pos, path_to_str(path), message))
 
     def expr(
-        self, path: Path, text: str | float | int, ns: Namespace, condition: bool = False
+        self,
+        path: Path,
+        text: str | float | int,
+        ns: Namespace,
+        condition: bool = False,
+        allow_infinite: bool = False,
     ) -> ca.SX | None:
         """Compile one expression; on error record it and return None.
 
-        A `condition` (like active_if: 'D_s > 0') may be a comparison at the top level."""
+        A `condition` (like active_if: 'D_s > 0') may be a comparison at the top level. A value
+        that is a non-finite constant (`.inf`, `inf`) is refused unless `allow_infinite` (a
+        bound: no limit)."""
         try:
-            return to_casadi_condition(text, ns) if condition else to_casadi(text, ns)
+            value = to_casadi_condition(text, ns) if condition else to_casadi(text, ns)
         except ExpressionError as exc:
             self.error(path, exc.message, exc.offset)
             return None
+        if not allow_infinite and value.is_constant():
+            if not np.all(np.isfinite(ca.DM(value).full())):
+                self.error(path, f"must be a finite number, got {text}")
+                return None
+        return value
 
     def where(self, path: Path, where: dict, ns: Namespace) -> Namespace | None:
         try:

@@ -18,6 +18,7 @@ import numpy as np
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.scenario.expressions import Namespace
+from asrl_cli.scenario.limits import MAX_SUBSTEPS
 from asrl_cli.scenario.loader import load_document, validate
 from asrl_cli.scenario.schema import DynamicsModel, DynamicsRef
 
@@ -149,11 +150,13 @@ def compile_model(
         rhs = ctx.expr((*path, "ode", name), spec.ode[name], ns)
         if rhs is None:
             continue
-        if rhs.shape == (1, 1) and size > 1:
-            rhs = ca.repmat(rhs, size, 1)
-        if rhs.shape != (size, 1):
+        if rhs.shape != (size, 1):  # a scalar is not broadcast: d/dt of a vector is a vector
+            scalar = rhs.shape == (1, 1)
+            got = "a scalar" if scalar else f"a vector of {rhs.shape[0]}"
+            hint = f" (a scalar is not repeated: write [{', '.join(['e'] * size)}] for that)"
             ctx.error(
-                (*path, "ode", name), f"has size {rhs.shape[0]}, state '{name}' has size {size}"
+                (*path, "ode", name),
+                f"is {got}, but state '{name}' is a vector of {size}" + (hint if scalar else ""),
             )
             continue
         parts.append(rhs)
@@ -162,6 +165,13 @@ def compile_model(
         return None
 
     f = ca.Function("f", [x, u, theta], [ca.vertcat(*parts)])
+    if spec.dt_s is not None and dt_s / spec.dt_s > MAX_SUBSTEPS + 0.5:
+        ctx.error(
+            (*path, "dt_s"),
+            f"{spec.dt_s:g} s gives {dt_s / spec.dt_s:.3g} integration steps per world step of "
+            f"{dt_s:g} s; at most {MAX_SUBSTEPS} are allowed (each is unrolled symbolically)",
+        )
+        return None
     substeps = _substeps(spec.dt_s, dt_s)
     if substeps is None:
         ctx.error((*path, "dt_s"), f"must divide the world step {dt_s:g} s, got {spec.dt_s:g} s")
@@ -214,7 +224,7 @@ def _bounds(spec, state: Layout, inputs: Layout, ns, xu: ca.SX, ctx: CompileCont
         for name, size in layout.sizes.items():
             pair = spec.bounds.get(name, (-np.inf, np.inf))
             for i, dest in enumerate((lo, hi)):
-                value = ctx.expr((*path, "bounds", name, i), pair[i], ns)
+                value = ctx.expr((*path, "bounds", name, i), pair[i], ns, allow_infinite=True)
                 if value is None:
                     value = ca.SX(0)
                 elif ca.depends_on(value, xu):

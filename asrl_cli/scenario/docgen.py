@@ -7,6 +7,7 @@ with what this module generates.
 from __future__ import annotations
 
 import inspect
+import textwrap
 import types
 import typing
 from pathlib import Path
@@ -14,7 +15,7 @@ from pathlib import Path
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
-from asrl_cli.scenario import schema
+from asrl_cli.scenario import limits, schema
 from asrl_cli.scenario.expressions import CONSTANTS, FUNCTIONS
 
 INTRO = """\
@@ -31,6 +32,21 @@ accepts `--set dotted.key=value` overrides (values are YAML: `--set world.n_agen
 A scenario argument is a path or the name of a shipped scenario (`asrl validate navigation`).
 `asrl schema` prints the JSON Schema, for editors.
 """
+
+
+LIMITS = textwrap.fill(
+    "Scenario files are input from anyone, so they are bounded: a scenario with the files it "
+    f"extends has at most {limits.MAX_DOCUMENT_BYTES // 1024} KiB of text, "
+    f"{limits.MAX_DOCUMENT_FILES} files and {limits.MAX_YAML_VALUES:,} YAML keys and values "
+    "with aliases expanded (an alias bomb is refused while it is read), nested at most "
+    f"{limits.MAX_YAML_DEPTH} deep; an expression has at most "
+    f"{limits.MAX_EXPRESSION_CHARS:,} characters. Numbers must be finite (`.inf`, `.nan` and "
+    "`1e999` are refused), except that a bound may be `inf` or `.inf` (no bound). Counts, "
+    "sizes and horizons have the upper bounds shown below, with their reasons; the limits "
+    "live in "
+    "`asrl_cli/scenario/limits.py`.",
+    width=96,
+)
 
 EXPRESSIONS = """\
 ## Expressions
@@ -51,12 +67,51 @@ grammar, never executed: only the names, operators and functions below exist.
 """
 
 
+def _bare(annotation):
+    """The type without its Annotated constraints."""
+    while typing.get_origin(annotation) is typing.Annotated:
+        annotation = typing.get_args(annotation)[0]
+    return annotation
+
+
+def _bounds(metadata) -> str:
+    """Numeric bounds and length limits as people read them: "2 to 16", "> 0", "<= 64 items"."""
+    found: dict[str, object] = {}
+    for item in metadata:
+        for inner in getattr(item, "metadata", None) or [item]:  # a FieldInfo nests them
+            for name in ("gt", "ge", "lt", "le", "max_length"):
+                value = getattr(inner, name, None)
+                if value is not None:
+                    found[name] = value
+    low = f">= {found['ge']}" if "ge" in found else f"> {found['gt']}" if "gt" in found else ""
+    high = f"<= {found['le']}" if "le" in found else f"< {found['lt']}" if "lt" in found else ""
+    if "ge" in found and "le" in found:
+        parts = [f"{found['ge']} to {found['le']}"]
+    else:
+        parts = [p for p in (low, high) if p]
+    if "max_length" in found:
+        parts.append(f"at most {found['max_length']} items")
+    return ", ".join(parts)
+
+
+def _field_type(field) -> str:
+    """The type column: the type, then the field's own bounds."""
+    bounds = _bounds(field.metadata)
+    name = _type_name(field.annotation)
+    if not bounds:
+        return name
+    if name.endswith(" (optional)"):
+        return name.removesuffix(" (optional)") + f" ({bounds}; optional)"
+    return name + f" ({bounds})"
+
+
 def _type_name(annotation) -> str:
     origin = typing.get_origin(annotation)
     args = typing.get_args(annotation)
     if origin is typing.Annotated:
-        return _type_name(args[0])
-    if origin in (typing.Union, types.UnionType) and set(args) == {str, float, int}:
+        bounds = _bounds(args[1:])
+        return _type_name(args[0]) + (f" ({bounds})" if bounds else "")
+    if origin in (typing.Union, types.UnionType) and {_bare(a) for a in args} == {str, float, int}:
         return "expression"
     if origin in (typing.Union, types.UnionType):
         return " or ".join(_type_name(a) for a in args if a is not type(None)) + (
@@ -118,16 +173,14 @@ def _walk(annotation):
 
 
 def generate() -> str:
-    parts = [INTRO]
+    parts = [INTRO, "\n", LIMITS, "\n"]
     for model in _models():
         doc = inspect.cleandoc(model.__doc__ or "")
         parts.append(f"\n## {model.__name__}\n\n{doc}\n\n" if doc else f"\n## {model.__name__}\n\n")
         parts.append("| key | type | default | meaning |\n|---|---|---|---|\n")
         for name, field in model.model_fields.items():
             desc = (field.description or "").replace("\n", " ").replace("|", "\\|")
-            parts.append(
-                f"| `{name}` | {_type_name(field.annotation)} | {_default(field)} | {desc} |\n"
-            )
+            parts.append(f"| `{name}` | {_field_type(field)} | {_default(field)} | {desc} |\n")
     parts.append("\n" + EXPRESSIONS)
     for spec in FUNCTIONS.values():
         parts.append(f"| `{spec.signature}` | {spec.doc} |\n")

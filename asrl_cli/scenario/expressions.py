@@ -21,6 +21,8 @@ from typing import NoReturn
 
 import casadi as ca
 
+from asrl_cli.scenario.limits import MAX_EXPRESSION_CHARS
+
 __all__ = [
     "CONSTANTS",
     "FUNCTIONS",
@@ -466,6 +468,12 @@ class _Checker:
 
 def _syntax_tree(src: _Source) -> ast.Expression:
     """Python's parser, with its errors and odd limits turned into ExpressionError."""
+    if len(src.text) > MAX_EXPRESSION_CHARS:
+        raise ExpressionError(
+            f"expression has {len(src.text):,} characters, more than {MAX_EXPRESSION_CHARS:,}; "
+            "name parts of it in `where:`",
+            MAX_EXPRESSION_CHARS,
+        )
     if "\x00" in src.text:
         raise ExpressionError("null characters are not allowed", src.text.index("\x00"))
     if not src.parsed.strip():
@@ -502,10 +510,14 @@ def _text(value: object) -> str:
 
 
 def _number(value: int | float) -> float:
+    """A YAML number as a float: `.inf` is infinity (as the constant inf), `.nan` is refused."""
     try:
-        return float(value)
+        number = float(value)
     except OverflowError:
         raise ExpressionError("number is too large", 0) from None
+    if math.isnan(number):
+        raise ExpressionError("nan is not a number an expression can use", 0)
+    return number
 
 
 def parse(text: ExpressionText, *, condition: bool = False) -> ast.Expression:
@@ -556,12 +568,33 @@ class _Builder:
     def __init__(self, src: _Source, ns: Namespace) -> None:
         self._src = src
         self._ns = ns
+        self._constants: dict[int, bool] = {}  # id(node) -> its value was a finite constant
 
     def fail(self, node: ast.AST, message: str) -> NoReturn:
         raise ExpressionError(message, self._src.start(node))
 
     def value(self, node: ast.AST) -> ca.SX:
-        return getattr(self, f"_value_{type(node).__name__}")(node)
+        result = getattr(self, f"_value_{type(node).__name__}")(node)
+        if result.is_constant():
+            values = [float(v) for v in ca.DM(result).full().ravel()]
+            finite = all(math.isfinite(v) for v in values)
+            if not finite and isinstance(node, ast.BinOp | ast.Call | ast.UnaryOp):
+                self._refuse_overflow(node, values)
+            self._constants[id(node)] = finite
+        return result
+
+    def _refuse_overflow(self, node: ast.AST, values: list[float]) -> None:
+        """1/0, x/0, log(0) or 10^400 is a mistake (casadi folds constants, so it would reach
+        the simulator as inf or nan); `-inf` or `2 * inf` of the constant inf is meant, and a
+        NaN is never."""
+        operands = [c for c in ast.iter_child_nodes(node) if isinstance(c, ast.expr)]
+        if isinstance(node, ast.Call):
+            operands = list(node.args)
+        of_infinity = any(self._constants.get(id(c)) is False for c in operands)
+        if not of_infinity or any(math.isnan(v) for v in values):
+            text = ast.get_source_segment(self._src.parsed, node) or "this"
+            word = "nan" if any(math.isnan(v) for v in values) else "infinite"
+            self.fail(node, f"{text} is {word} (a constant that is not a finite number)")
 
     def condition(self, node: ast.AST) -> ca.SX:
         """A condition is 1 where true and 0 where false, elementwise."""
@@ -602,10 +635,16 @@ class _Builder:
         return result
 
     def _value_Constant(self, node: ast.Constant) -> ca.SX:
+        # A literal that overflows (1e999, 10**400 as an int) is a typo, not infinity.
         try:
-            return ca.SX(_number(node.value))
-        except ExpressionError as err:
-            raise ExpressionError(err.message, self._src.start(node)) from None
+            number = float(node.value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            text = ast.get_source_segment(self._src.parsed, node) or str(node.value)
+            message = f"{text} is not a finite number (write inf for infinity)"
+            raise ExpressionError(message, self._src.start(node))
+        return ca.SX(number)
 
     def _resolved(self, label: str, raw: object, node: ast.AST) -> ca.SX:
         """Namespace entries may be numbers or DM too; matrices are refused where they are used."""

@@ -2,7 +2,9 @@
 
 Users only ever see ``file:line:col: path: message`` lines (all of them at once), never a
 traceback, so every step here collects :class:`Problem` objects and raises one
-:class:`ScenarioError` at the end.  This module imports nothing else from ``asrl_cli``.
+:class:`ScenarioError` at the end. Input is bounded (``limits``): file sizes, the files of an
+``extends`` chain, YAML values and depth. This module imports nothing from ``asrl_cli`` outside
+``asrl_cli.scenario``.
 """
 
 from __future__ import annotations
@@ -29,10 +31,13 @@ from ruamel.yaml.reader import ReaderError
 from ruamel.yaml.scalarstring import DoubleQuotedScalarString, SingleQuotedScalarString
 
 from .errors import Problem, ScenarioError, SourcePos, raise_problems
+from .limits import MAX_DOCUMENT_BYTES, MAX_DOCUMENT_FILES, MAX_YAML_VALUES
+from .yaml_bounds import ReadRefused, TooLarge, bounded_yaml, read_limited
 
 __all__ = [
     "Document",
     "Marks",
+    "OptionOverride",
     "Problem",
     "ScenarioError",
     "SourcePos",
@@ -170,14 +175,19 @@ def _yaml_problem(exc: Exception, text: str, pos_fn: PosFn) -> Problem:
     return Problem(pos_fn(0, 0), "", f"invalid YAML: {exc}")
 
 
-def _parse_yaml(text: str, pos_fn: PosFn) -> Any:
-    """Parse one YAML document with ruamel's round-trip loader (it keeps line/col info)."""
-    yaml = YAML(typ="rt")
+def _parse_yaml(text: str, pos_fn: PosFn, budget: int = MAX_YAML_VALUES) -> tuple[Any, int]:
+    """Parse one YAML document with ruamel's round-trip loader (it keeps line/col info),
+    bounded in values (aliases expanded) and depth while it is composed (yaml_bounds).
+    Returns the document and the number of values it used of ``budget``."""
+    yaml = bounded_yaml(budget, MAX_YAML_VALUES)
     yaml.preserve_quotes = True
     try:
         with warnings.catch_warnings():  # e.g. reused anchors: legal YAML, noise on stderr
             warnings.simplefilter("ignore")
-            return yaml.load(text)
+            return yaml.load(text), yaml.composer.used
+    except RecursionError:  # nesting is bounded in the composer; this is a last resort
+        message = "too deeply nested to read"
+        raise ScenarioError([Problem(pos_fn(0, 0), "", message)]) from None
     except Exception as exc:  # ruamel trips over some odd input; it is still the user's input
         raise ScenarioError([_yaml_problem(exc, text, pos_fn)]) from None
 
@@ -330,10 +340,22 @@ def _convert_root(node: Any, pos_fn: PosFn, root_pos: SourcePos) -> tuple[Any, M
 # --------------------------------------------------------------------------- files and extends
 
 
-def _read_text(path: Path, display: str, origin: SourcePos | None, origin_path: str) -> str:
+def _read_text(
+    path: Path, display: str, origin: SourcePos | None, origin_path: str, max_bytes: int
+) -> str:
     """Read a scenario file; a bad path is reported where it was named (the ``extends`` entry)."""
     try:
-        raw = path.read_bytes()
+        raw = read_limited(path, max_bytes)
+    except TooLarge:
+        message = (
+            f"a scenario and the files it extends may have {MAX_DOCUMENT_BYTES // 1024} KiB of "
+            "text in all; " + (f"with {display} this one has more" if origin else "this has more")
+        )
+        pos = origin or SourcePos(display, 1, 1)
+        raise ScenarioError([Problem(pos, origin_path, message)]) from None
+    except ReadRefused as exc:
+        pos = origin or SourcePos(display, 1, 1)
+        raise ScenarioError([Problem(pos, origin_path, str(exc))]) from None
     except FileNotFoundError:
         raise ScenarioError([Problem(origin, origin_path, f"file not found: {display}")]) from None
     except IsADirectoryError:
@@ -387,6 +409,10 @@ class _Loader:
 
     problems: list[Problem] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
+    # budgets shared by the file and all its bases
+    bytes_left: int = MAX_DOCUMENT_BYTES
+    values_left: int = MAX_YAML_VALUES
+    loads_left: int = MAX_DOCUMENT_FILES
 
     def load(
         self,
@@ -402,7 +428,12 @@ class _Loader:
             names = [name for _, name in chain[seen.index(resolved) :]] + [display]
             message = "cyclic extends: " + " -> ".join(names)
             raise ScenarioError([Problem(origin, origin_path, message)])
-        text = _read_text(path, display, origin, origin_path)
+        if self.loads_left <= 0:
+            message = f"more than {MAX_DOCUMENT_FILES} files through extends: {display}"
+            raise ScenarioError([Problem(origin, origin_path, message)])
+        self.loads_left -= 1
+        text = _read_text(path, display, origin, origin_path, self.bytes_left)
+        self.bytes_left -= len(text.encode())
         if Path(display) not in self.files:
             self.files.append(Path(display))
         data, marks = self._parse_file(text, display)
@@ -437,10 +468,10 @@ class _Loader:
             except ScenarioError as exc:
                 self.problems.extend(exc.problems)
 
-    @staticmethod
-    def _parse_file(text: str, display: str) -> tuple[dict, Marks]:
+    def _parse_file(self, text: str, display: str) -> tuple[dict, Marks]:
         pos_fn = _file_pos(display)
-        node = _parse_yaml(text, pos_fn)
+        node, used = _parse_yaml(text, pos_fn, self.values_left)
+        self.values_left -= used
         start = SourcePos(display, 1, 1)
         if node is None:
             raise ScenarioError([Problem(start, "", "empty scenario")])
@@ -452,6 +483,23 @@ class _Loader:
 
 
 # --------------------------------------------------------------------------- overrides
+
+
+class OptionOverride(str):
+    """An override that a command-line option stands for (``--gamma 0.5`` is
+    ``safety.class_k.value=0.5``), usable wherever an override string is: its problems are
+    reported against the option as the user typed it, not against a ``--set`` never given."""
+
+    option: str
+    value_col: int | None  # 1-based column of the value in `option`; None: where it shows
+
+    def __new__(cls, override: str, option: str, value_col: int | None = None) -> OptionOverride:
+        self = super().__new__(cls, override)
+        self.option, self.value_col = option, value_col
+        return self
+
+    def __reduce__(self):  # worker processes get it pickled
+        return (OptionOverride, (str(self), self.option, self.value_col))
 
 
 @dataclass
@@ -484,7 +532,9 @@ def _split_key(key: str, file: str) -> list[tuple[str, int]]:
 
 
 def _parse_override(override: str) -> _Override:
-    file = f"<--set {override}>"
+    lowered = override if isinstance(override, OptionOverride) else None
+    option = lowered.option if lowered else None
+    file = f"<{option}>" if option else f"<--set {override}>"
     if "=" not in override:
         message = f"expected KEY=VALUE (e.g. safety.gamma=0.5), got {override!r}"
         raise ScenarioError([Problem(SourcePos(file, 1, 1), "", message)])
@@ -494,11 +544,15 @@ def _parse_override(override: str) -> _Override:
         message = "extends cannot be set from the command line"
         raise ScenarioError([Problem(SourcePos(file, 1, 1), "extends", message)])
     offset = len(key) + 1
+    if lowered:  # columns count in what the user typed: the option, its value where it shows
+        parts = [(part, 1) for part, _ in parts]
+        at = option.rfind(raw_value) if raw_value else -1
+        offset = lowered.value_col - 1 if lowered.value_col else max(at, 0)
 
     def pos_fn(line: int, col: int) -> SourcePos:
         return SourcePos(file, line + 1, col + 1 + (offset if line == 0 else 0))
 
-    node = _parse_yaml(raw_value, pos_fn)
+    node, _ = _parse_yaml(raw_value, pos_fn)
     value, marks = _convert_root(node, pos_fn, SourcePos(file, 1, offset + 1))
     return _Override(file, parts, value, marks)
 
@@ -547,9 +601,11 @@ def _apply(data: dict, marks: Marks, ov: _Override) -> None:
             return
         nxt = container.get(key) if isinstance(container, dict) else container[key]
         if nxt is None:
+            # A mapping the override had to create: what it lacks is the file's (or the
+            # earlier overrides') to give, so only its key is placed on this override.
             nxt = container[key] = {}
             marks.drop(path)
-            marks.record(path, value=ov.pos(col), key=ov.pos(col))
+            marks.record(path, key=ov.pos(col))
         container = nxt
 
 
@@ -572,8 +628,15 @@ def _dump(data: Any) -> str:
     return buf.getvalue()
 
 
-def load_document(path: str | Path, overrides: Sequence[str] = ()) -> Document:
-    """Load a scenario file, resolve ``extends`` and apply overrides; raises ScenarioError."""
+def load_document(
+    path: str | Path,
+    overrides: Sequence[str] = (),
+    first_check: Callable[[dict, Marks], list[Problem]] | None = None,
+) -> Document:
+    """Load a scenario file, resolve ``extends`` and apply overrides; raises ScenarioError.
+
+    ``first_check`` sees the file's data before anything else is judged: its problems (e.g. a
+    DSL version this code cannot read) are reported alone, since nothing else is meaningful."""
     loader = _Loader()
     data: dict | None = None
     marks = Marks()
@@ -581,6 +644,8 @@ def load_document(path: str | Path, overrides: Sequence[str] = ()) -> Document:
         data, marks = loader.load(Path(path), str(path))
     except ScenarioError as exc:
         loader.problems.extend(exc.problems)
+    if data is not None and first_check is not None:
+        raise_problems(first_check(data, marks))
     loaded = data is not None and not loader.problems
     parsed = []
     for override in overrides:
@@ -861,13 +926,19 @@ _EXPECTED_GOT = re.compile(r"expected (?P<want>.+), got (?P<got>.+)")
 
 
 def _join_alternatives(problems: list[Problem]) -> list[Problem]:
-    """Fold a union's "expected X, got V" errors at one place into "expected X or Y, got V"."""
+    """Fold a union's "expected X, got V" errors at one place into "expected X or Y, got V".
+
+    Where a union member took the value's type and only a bound failed (`n_agents: 1e9`:
+    "must be <= 16"), the other members' "expected a mapping" is noise and is dropped."""
     groups: dict[tuple[SourcePos | None, str, str], list[str]] = {}
     others = []
+    bounded = {(p.pos, p.path) for p in problems if not _EXPECTED_GOT.fullmatch(p.message)}
     for problem in problems:
         match = _EXPECTED_GOT.fullmatch(problem.message)
         if match is None:
             others.append(problem)
+            continue
+        if (problem.pos, problem.path) in bounded:
             continue
         wants = groups.setdefault((problem.pos, problem.path, match["got"]), [])
         if match["want"] not in wants:

@@ -8,9 +8,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from asrl_cli.scenario.errors import Problem, ScenarioError
-from asrl_cli.scenario.loader import Document, load_document, validate
-from asrl_cli.scenario.schema import Scenario
+from asrl_cli.scenario.errors import Problem, ScenarioError, SourcePos
+from asrl_cli.scenario.loader import Document, Marks, load_document, validate
+from asrl_cli.scenario.schema import DSL_VERSION, Scenario
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 
@@ -34,6 +34,10 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
     for candidate in (folder / path.name, folder / f"{path.name}.yaml"):
         if candidate.is_file():
             return candidate
+    if path.exists():  # a directory, a device, a FIFO: said as such, not "no scenario"
+        kind = "a directory" if path.is_dir() else "not a regular file (a device, FIFO or socket)"
+        message = f"{kind}, not a scenario file"
+        raise ScenarioError([Problem(SourcePos(str(path), 1, 1), "", message)])
     known = ", ".join(shipped_scenarios())
     raise ScenarioError(
         [
@@ -73,9 +77,22 @@ class LoadedScenario:
         return hashlib.sha256(text.encode()).hexdigest()
 
 
+def _version_problems(data: dict, marks: Marks) -> list[Problem]:
+    """A file written for a newer DSL is refused for that alone: its other keys may be fine
+    there, and a list of 'errors' against this version would send the user the wrong way."""
+    version = data.get("asrl")
+    if isinstance(version, int) and not isinstance(version, bool) and version > DSL_VERSION:
+        message = (
+            f"version {version} is newer than this asrl supports ({DSL_VERSION}); "
+            "upgrade asrl to run this scenario"
+        )
+        return [Problem(marks.value(("asrl",)), "asrl", message)]
+    return []
+
+
 def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> LoadedScenario:
     """Load, merge `extends`, apply `--set` overrides and validate; raises ScenarioError."""
     path = resolve_scenario(name_or_path)
-    doc = load_document(path, overrides)
+    doc = load_document(path, overrides, first_check=_version_problems)
     spec = validate(doc, Scenario)
     return LoadedScenario(spec=spec, doc=doc, path=path)

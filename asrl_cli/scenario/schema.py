@@ -3,6 +3,8 @@
 Every field carries a description (shown by `asrl schema` and in docs/dsl.md) and, where the paper
 or the authors' code fixes a number, that number is the default with its source named.
 Expressions are kept as strings here; `asrl_cli.model` compiles them to casadi.
+Numbers must be finite (`.inf` and `.nan` are refused), and every count, size and horizon has
+an upper bound from `limits`, quoted in its description.
 """
 
 from __future__ import annotations
@@ -11,10 +13,14 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from asrl_cli.scenario import limits
 from asrl_cli.scenario.training import TrainConfig
 
+DSL_VERSION = 1
+"""The scenario format this code reads (`asrl: 1`)."""
+
 Expression = Annotated[
-    str | float | int,
+    str | Annotated[float, Field(allow_inf_nan=True)] | int,
     Field(description="A math expression (see docs/dsl.md: names, + - * / ^, functions)."),
 ]
 
@@ -22,7 +28,7 @@ Expression = Annotated[
 class Strict(BaseModel):
     """Base for all scenario models: unknown keys are errors, never silently ignored."""
 
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False)
 
 
 # ----------------------------------------------------------------------------- distributions
@@ -79,15 +85,24 @@ Sampled = float | Choice | Uniform | UniformInt | Normal
 # ----------------------------------------------------------------------------- dynamics
 
 
+VectorSize = Annotated[int, Field(ge=1, le=limits.MAX_VECTOR_SIZE)]
+"""Size of one state or input vector."""
+
+
 class DynamicsModel(Strict):
     """A dynamics model written in the DSL: named state/input vectors and an ODE per state."""
 
     name: str | None = Field(None, description="Model name (informational).")
-    state: dict[str, int] = Field(
-        description="Ordered state vectors and their sizes, e.g. {p: 2, v: 2}.", min_length=1
+    state: dict[str, VectorSize] = Field(
+        description="Ordered state vectors and their sizes, e.g. {p: 2, v: 2}; at most "
+        f"{limits.MAX_STATE_DIM} states in all (the MPC is unrolled in generated C code, which "
+        "grows with the cube of it).",
+        min_length=1,
     )
-    input: dict[str, int] = Field(
-        description="Ordered input vectors and their sizes, e.g. {a: 2}.", min_length=1
+    input: dict[str, VectorSize] = Field(
+        description="Ordered input vectors and their sizes, e.g. {a: 2}; at most "
+        f"{limits.MAX_INPUT_DIM} inputs in all.",
+        min_length=1,
     )
     params: dict[str, float] = Field(
         default_factory=dict, description="Named constants used in `ode` and `bounds`."
@@ -106,8 +121,21 @@ class DynamicsModel(Strict):
         None,
         gt=0,
         description="Integration step. Default: the world's step. A smaller one "
-        "must divide it: the model then takes world dt / dt_s integration steps per step.",
+        "must divide it: the model then takes world dt / dt_s integration steps per step, at "
+        f"most {limits.MAX_SUBSTEPS} (the step is unrolled symbolically).",
     )
+
+    @model_validator(mode="after")
+    def _dimensions(self) -> DynamicsModel:
+        for what, sizes, most in (
+            ("state", self.state, limits.MAX_STATE_DIM),
+            ("input", self.input, limits.MAX_INPUT_DIM),
+        ):
+            if sum(sizes.values()) > most:
+                raise ValueError(
+                    f"{what} has {sum(sizes.values())} values in all; at most {most} are allowed"
+                )
+        return self
 
 
 class DynamicsRef(Strict):
@@ -121,6 +149,10 @@ class DynamicsRef(Strict):
 # ----------------------------------------------------------------------------- world
 
 
+AgentCount = Annotated[int, Field(ge=2, le=limits.MAX_AGENTS)]
+"""Robots of a navigation world, the ego included."""
+
+
 class NavigationWorld(Strict):
     """The paper's multi-robot navigation plane (reference notes section 2)."""
 
@@ -129,15 +161,26 @@ class NavigationWorld(Strict):
         30.0, gt=0, description="Starts and goals lie on the border of [0, arena_m]^2 (notes 2.2)."
     )
     dt_s: float = Field(0.1, gt=0, description="Simulation step (notes 2.1).")
-    timeout_steps: int = Field(150, gt=0, description="Episode length in simulation steps.")
-    frame_skip: int = Field(3, ge=1, description="Simulation steps per agent decision (RL step).")
-    n_agents: int | UniformInt = Field(
-        UniformInt(uniform_int=(3, 7)),
-        description="Number of robots including the ego, sampled per episode (notes 2.1).",
+    timeout_steps: int = Field(
+        150,
+        gt=0,
+        le=limits.MAX_EPISODE_STEPS,
+        description=f"Episode length in simulation steps (at most {limits.MAX_EPISODE_STEPS:,}).",
     )
-    max_agents: int | None = Field(
+    frame_skip: int = Field(
+        3,
+        ge=1,
+        le=limits.MAX_FRAME_SKIP,
+        description="Simulation steps per agent decision (RL step).",
+    )
+    n_agents: AgentCount | UniformInt = Field(
+        UniformInt(uniform_int=(3, 7)),
+        description="Number of robots including the ego, sampled per episode (notes 2.1); 2 to "
+        f"{limits.MAX_AGENTS}: QP rows, observations and the filters' generated C code grow with "
+        "its square (10 robots: 110 s of one-time C compilation and 0.7 GB; 20: 400 s, 4.6 GB).",
+    )
+    max_agents: AgentCount | None = Field(
         None,
-        ge=2,
         description="Upper bound used to size observations and QP rows "
         "(default: the largest n_agents). reset(options={'n_agents': n}) may not exceed it.",
     )
@@ -153,7 +196,23 @@ class NavigationWorld(Strict):
     action_noise: float = Field(
         0.001, ge=0, description="Every robot's input gets U(-n/2, n/2) noise (notes 2.1)."
     )
-    sample_tries: int = Field(100, ge=1, description="Rejection-sampling tries per start/goal.")
+    sample_tries: int = Field(
+        100,
+        ge=1,
+        le=limits.MAX_SAMPLE_TRIES,
+        description="Rejection-sampling tries per start/goal.",
+    )
+
+    @model_validator(mode="after")
+    def _agent_range(self) -> NavigationWorld:
+        if isinstance(self.n_agents, UniformInt):
+            lo, hi = self.n_agents.uniform_int
+            if lo < 2 or hi > limits.MAX_AGENTS:
+                raise ValueError(
+                    f"n_agents: uniform_int must lie within [2, {limits.MAX_AGENTS}], "
+                    f"got [{lo}, {hi}]"
+                )
+        return self
 
 
 class RacingStart(Strict):
@@ -185,7 +244,12 @@ class RacingWorld(Strict):
         0.02, gt=0, description="Planners and the safety filter act at this period (paper)."
     )
     rl_step_s: float = Field(0.1, gt=0, description="Ego decision period (paper: 0.1 s).")
-    timeout_s: float = Field(15.0, gt=0, description="Episode length (paper: 15 s).")
+    timeout_s: float = Field(
+        15.0,
+        gt=0,
+        description="Episode length (paper: 15 s); timeout_s / dt_s is at most "
+        f"{limits.MAX_EPISODE_STEPS:,} simulation steps.",
+    )
     start: RacingStart = Field(default_factory=RacingStart)
     raceline_margin_m: float = Field(
         0.35,
@@ -200,11 +264,22 @@ class RacingWorld(Strict):
     )
     car_length_m: float = Field(0.58, gt=0, description="Footprint length (F1TENTH).")
     car_width_m: float = Field(0.31, gt=0, description="Footprint width (F1TENTH).")
-    lidar_beams: int = Field(1080, ge=3, description="LiDAR beams, for planners that use it.")
+    lidar_beams: int = Field(
+        1080,
+        ge=3,
+        le=limits.MAX_LIDAR_BEAMS,
+        description="LiDAR beams, for planners that use it (each is ray-cast every control step).",
+    )
     lidar_fov_rad: float = Field(4.7, gt=0, description="LiDAR field of view (F1TENTH).")
 
     @model_validator(mode="after")
     def _periods(self) -> RacingWorld:
+        steps = self.timeout_s / self.dt_s
+        if steps > limits.MAX_EPISODE_STEPS:
+            raise ValueError(
+                f"timeout_s / dt_s = {steps:,.0f} simulation steps; at most "
+                f"{limits.MAX_EPISODE_STEPS:,} are allowed"
+            )
         for name, period in (
             ("control_period_s", self.control_period_s),
             ("rl_step_s", self.rl_step_s),
@@ -235,7 +310,11 @@ class Nominal(Strict):
         "chooses a waypoint offset in [-1, 1]^2 x waypoint_range_m (end-to-end mode).",
     )
     horizon: int = Field(
-        12, ge=1, description="MPC horizon in steps (notes 2.5: ego 10, others 12)."
+        12,
+        ge=1,
+        le=limits.MAX_MPC_HORIZON,
+        description="MPC horizon in steps (notes 2.5: ego 10, others 12); at most "
+        f"{limits.MAX_MPC_HORIZON}: it is unrolled in generated C code.",
     )
     state_weights: list[float] = Field(
         [10.0, 10.0, 1.0, 1.0], description="Diagonal of Q (paper appendix)."
@@ -312,7 +391,9 @@ class RacingNominal(Strict):
     lookahead_max_m: float = Field(1.5, gt=0, description="l_max of l(v) (paper appendix).")
     lookahead_scale_mps: float = Field(8.0, gt=0, description="l_scale of l(v) (paper).")
     v_max_mps: float = Field(8.0, gt=0, description="Target speed at action +1 (authors: 8).")
-    replan_every_steps: int = Field(5, ge=1, description="Lattice replanning, in control steps.")
+    replan_every_steps: int = Field(
+        5, ge=1, le=limits.MAX_EPISODE_STEPS, description="Lattice replanning, in control steps."
+    )
 
 
 class RacingEgo(Strict):
@@ -338,10 +419,16 @@ class OpponentBehaviour(Strict):
 
 
 class Opponents(Strict):
-    count: int = Field(2, ge=0, le=16, description="Number of opponents (paper training: 2).")
+    count: int = Field(
+        2,
+        ge=0,
+        le=limits.MAX_AGENTS,
+        description=f"Number of opponents (paper training: 2; at most {limits.MAX_AGENTS}).",
+    )
     max_count: int | None = Field(
         None,
         ge=0,
+        le=limits.MAX_AGENTS,
         description="Sizes observations and QP rows (default: count); "
         "reset(options={'n_opponents': n}) may go up to it.",
     )
@@ -438,19 +525,29 @@ class Solver(Strict):
 
     eps_abs: float = Field(1e-5, gt=0, description="osqp absolute tolerance.")
     eps_rel: float = Field(1e-5, gt=0, description="osqp relative tolerance.")
-    max_iter: int = Field(4000, gt=0, description="osqp iteration limit (then: infeasible policy).")
+    max_iter: int = Field(
+        4000,
+        gt=0,
+        le=limits.MAX_SOLVER_ITERATIONS,
+        description="osqp iteration limit (then: infeasible policy).",
+    )
     rho: float = Field(1.0, gt=0, description="osqp ADMM step (1.0 halved iterations here).")
     polish: bool = Field(True, description="osqp solution polishing (exact active-set solve).")
     sqp_iterations: int = Field(
         0,
         ge=0,
+        le=limits.MAX_SQP_ITERATIONS,
         description="Re-linearise barrier rows at the last solution this many times "
         "(useful only when h(f(x, u)) is not affine in u).",
     )
 
 
 class Safety(Strict):
-    barriers: list[Barrier] = Field(min_length=1)
+    barriers: list[Barrier] = Field(
+        min_length=1,
+        max_length=limits.MAX_BARRIERS,
+        description=f"The barriers (at most {limits.MAX_BARRIERS}; each is compiled to C).",
+    )
     class_k: ClassK = Field(default_factory=ClassK)
     other_prediction: Literal["zero_input", "static"] = Field(
         "zero_input",
@@ -471,6 +568,7 @@ class Observation(Strict):
     neighbours: int | None = Field(
         None,
         ge=0,
+        le=limits.MAX_NEIGHBOURS,
         description="k closest agents observed (default: navigation max_agents - 1, racing "
         "max_count; racing orders opponents by track distance). Rows are zero-padded and carry "
         "a 1/0 presence flag.",
@@ -478,19 +576,20 @@ class Observation(Strict):
 
 
 class Reward(Strict):
-    kind: Literal["progress", "relative_progress", "dense_progress", "win_lose"] = Field(
-        "progress",
+    kind: Literal["progress", "relative_progress", "dense_progress", "win_lose"] | None = Field(
+        None,
         description="Navigation: progress = distance to goal gained / initial distance (paper). "
         "Racing: relative_progress = sum over opponents of tanh(ds / 5) at the episode's end "
         "(paper); dense_progress = own progress per step / lap length; win_lose = +1 for "
-        "finishing first, -1 otherwise, at the end.",
+        "finishing first, -1 otherwise, at the end. Default: the paper's reward of the world, "
+        "progress in navigation, relative_progress in racing.",
     )
 
 
 class Scenario(Strict):
     """A complete experiment: world, agents, dynamics, barriers and task."""
 
-    asrl: Literal[1] = Field(description="DSL version.")
+    asrl: Literal[1] = Field(description="DSL version (this asrl reads version 1).")
     name: str = Field(description="Scenario name (used in run directory names).")
     description: str = Field("", description="Free text for people.")
     world: World
@@ -512,6 +611,8 @@ class Scenario(Strict):
         if racing != isinstance(self.agents, RacingAgents):
             want = "ego and opponents" if racing else "ego and others"
             raise ValueError(f"a {self.world.kind} world has agents: {want}")
+        if self.reward.kind is None:
+            self.reward.kind = "relative_progress" if racing else "progress"
         if racing == (self.reward.kind == "progress"):
             allowed = "relative_progress, dense_progress or win_lose" if racing else "progress"
             raise ValueError(f"reward.kind for a {self.world.kind} world: {allowed}")

@@ -14,23 +14,47 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from asrl_cli.scenario import limits
+
 PAPER = "paper Table 'Experiments Hyperparameters'"
+
+Hidden = Annotated[
+    tuple[Annotated[int, Field(ge=1, le=limits.MAX_HIDDEN)], ...],
+    Field(max_length=limits.MAX_LAYERS),
+]
+"""Hidden layer widths of one MLP."""
 
 
 class TrainConfig(BaseModel):
     """Hyperparameters of PPO with a PID-Lagrangian (ASRL), and the run's runtime knobs."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
     # --- budget and PPO
     total_steps: int = Field(
-        1_000_000, ge=1, description=f"Env steps summed over envs ({PAPER}: 1M)."
+        1_000_000,
+        ge=1,
+        le=limits.MAX_TRAIN_STEPS,
+        description=f"Env steps summed over envs ({PAPER}: 1M).",
     )
     lr: float = Field(3e-4, gt=0, description=f"Adam learning rate ({PAPER}).")
-    num_envs: int = Field(4, ge=1, description=f"Parallel envs ({PAPER}: 4 navigation, 2 racing).")
-    steps_per_env: int = Field(2048, ge=1, description=f"Rollout length per env ({PAPER}).")
-    minibatches: int = Field(32, ge=1, description=f"Minibatches per epoch ({PAPER}).")
-    epochs: int = Field(10, ge=1, description=f"Update epochs ({PAPER}).")
+    num_envs: int = Field(
+        4,
+        ge=1,
+        le=limits.MAX_ENVS,
+        description=f"Parallel envs ({PAPER}: 4 navigation, 2 racing).",
+    )
+    steps_per_env: int = Field(
+        2048,
+        ge=1,
+        le=limits.MAX_BATCH,
+        description=f"Rollout length per env ({PAPER}); num_envs * steps_per_env is at most "
+        f"{limits.MAX_BATCH:,} transitions (the rollout buffer holds them all).",
+    )
+    minibatches: int = Field(
+        32, ge=1, le=limits.MAX_EPOCHS, description=f"Minibatches per epoch ({PAPER})."
+    )
+    epochs: int = Field(10, ge=1, le=limits.MAX_EPOCHS, description=f"Update epochs ({PAPER}).")
     gamma: float = Field(0.99, gt=0, le=1, description=f"Discount, reward and cost ({PAPER}).")
     gae_lambda: float = Field(0.95, ge=0, le=1, description=f"GAE lambda, both critics ({PAPER}).")
     clip: float = Field(0.2, gt=0, description=f"PPO ratio clip, also the value clip ({PAPER}).")
@@ -52,7 +76,9 @@ class TrainConfig(BaseModel):
     pid_ema_alpha: float = Field(
         0.95, ge=0, lt=1, description=f"EMA weight of the old value ({PAPER})."
     )
-    pid_delay: int = Field(1, ge=1, description=f"Updates between derivative samples ({PAPER}).")
+    pid_delay: int = Field(
+        1, ge=1, le=limits.MAX_EPOCHS, description=f"Updates between derivative samples ({PAPER})."
+    )
     cost_limit: float = Field(
         0.25, ge=0, description=f"Limit d on the per-episode violation probability ({PAPER})."
     )
@@ -63,15 +89,20 @@ class TrainConfig(BaseModel):
     )
 
     # --- observations
-    frame_stack: int = Field(5, ge=1, description=f"Frames stacked ({PAPER}: 5 e2e, 1 ablation).")
+    frame_stack: int = Field(
+        5,
+        ge=1,
+        le=limits.MAX_FRAME_STACK,
+        description=f"Frames stacked ({PAPER}: 5 e2e, 1 ablation).",
+    )
     obs_clip: float = Field(10.0, gt=0, description="Clip of normalised observations (CleanRL).")
     reward_scaling: bool = Field(
         False, description="Scale rewards by the running return std (not in the paper; off)."
     )
 
     # --- agent
-    actor_hidden: tuple[int, ...] = Field((64, 64), description=f"Actor MLP ({PAPER}).")
-    critic_hidden: tuple[int, ...] = Field((64, 64), description=f"Critic MLPs ({PAPER}).")
+    actor_hidden: Hidden = Field((64, 64), description=f"Actor MLP ({PAPER}).")
+    critic_hidden: Hidden = Field((64, 64), description=f"Critic MLPs ({PAPER}).")
     activation: Literal["tanh", "relu"] = Field("tanh", description=f"Activation ({PAPER}).")
     distribution: Literal["gaussian", "perturbed_gaussian"] = Field(
         "gaussian", description=f"Actor distribution ({PAPER}: Perturbed Gaussian in ablation)."
@@ -80,13 +111,27 @@ class TrainConfig(BaseModel):
     init_log_std: float = Field(0.0, description="Initial log std (CleanRL's; sigma = 1).")
 
     # --- evaluation
-    eval_every_updates: int = Field(10, ge=1, description=f"Evaluation frequency ({PAPER}).")
-    eval_episodes: int = Field(20, ge=0, description=f"Episodes per evaluation ({PAPER}).")
+    eval_every_updates: int = Field(
+        10, ge=1, le=limits.MAX_TRAIN_STEPS, description=f"Evaluation frequency ({PAPER})."
+    )
+    eval_episodes: int = Field(
+        20, ge=0, le=limits.MAX_EVAL_EPISODES, description=f"Episodes per evaluation ({PAPER})."
+    )
 
     # --- runtime (not hyperparameters of the method)
-    seed: int = Field(0, description="Run seed (envs and networks derive theirs from it).")
-    torch_threads: int = Field(1, ge=1, description="torch threads (1 measured fastest).")
-    rollout_workers: Annotated[int, Field(ge=0, strict=True)] | Literal["auto"] = Field(
+    seed: int = Field(
+        0,
+        ge=0,
+        le=2**63 - 1,
+        description="Run seed (envs and networks derive theirs from it; numpy and torch take "
+        "0 to 2^63 - 1).",
+    )
+    torch_threads: int = Field(
+        1, ge=1, le=limits.MAX_ENVS, description="torch threads (1 measured fastest)."
+    )
+    rollout_workers: (
+        Annotated[int, Field(ge=0, le=limits.MAX_ENVS, strict=True)] | Literal["auto"]
+    ) = Field(
         0,
         description="Processes that each collect the rollout of num_envs/W envs with their own "
         "copy of the policy, one message per update: 0 = in the trainer's process, N = N "
@@ -111,6 +156,11 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _fits(self) -> TrainConfig:
+        if self.batch_size > limits.MAX_BATCH:
+            raise ValueError(
+                f"num_envs * steps_per_env = {self.batch_size:,} transitions per update; at most "
+                f"{limits.MAX_BATCH:,} are allowed (the rollout buffer holds them in memory)"
+            )
         if self.minibatches > self.batch_size:
             raise ValueError(
                 f"minibatches={self.minibatches} exceeds the batch size num_envs * "

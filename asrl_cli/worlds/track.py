@@ -20,6 +20,8 @@ from scipy.spatial import cKDTree
 from shapely.geometry import LinearRing, Polygon
 from shapely.validation import explain_validity
 
+from asrl_cli.scenario.limits import MAX_TRACK_LENGTH_M
+
 FloatArray = NDArray[np.float64]
 
 # Gauss-Legendre nodes on [-1, 1]: the speed |p'(u)| of a cubic is smooth, so 8 nodes per spline
@@ -287,6 +289,13 @@ class Track:
         if len(pts) < 4:
             raise TrackError(
                 f"{self._where}: a closed track needs at least 4 distinct points, got {len(pts)}"
+            )
+        loop_m = float(np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1).sum())
+        if loop_m > MAX_TRACK_LENGTH_M:
+            raise TrackError(
+                f"{self._where}: the centerline is {loop_m:,.0f} m long; at most "
+                f"{MAX_TRACK_LENGTH_M:,.0f} m are allowed (the geometry tables sample it every "
+                f"{table_spacing_m:g} m)"
             )
         self._spline = ClosedSpline(pts, spacing_m=node_spacing_m)
         # Widths as periodic linear interpolants, wrapped once here: np.interp(period=...)

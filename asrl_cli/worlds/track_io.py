@@ -42,9 +42,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from ruamel.yaml import YAML
-from ruamel.yaml.error import YAMLError
+from ruamel.yaml.error import MarkedYAMLError, YAMLError
 
+from asrl_cli.scenario.limits import MAX_TRACK_BYTES, MAX_TRACK_VALUES
+from asrl_cli.scenario.yaml_bounds import ReadRefused, TooLarge, bounded_yaml, read_limited
 from asrl_cli.worlds.raceline import Raceline
 from asrl_cli.worlds.track import FloatArray, Track, TrackError, drop_duplicate_points
 
@@ -338,14 +339,32 @@ def segments_to_polyline(
 
 # ---------------------------------------------------------------------------- YAML tracks
 def _read_yaml(path: Path) -> Any:
+    """A track file, read within the limits of any input (size, values with aliases expanded,
+    nesting), so a track named by a scenario cannot hang or exhaust a validation."""
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = read_limited(path, MAX_TRACK_BYTES)
+    except TooLarge:
+        limit = MAX_TRACK_BYTES // 1024
+        raise TrackError(f"{path}:1:1: track file larger than {limit} KiB") from None
+    except ReadRefused as exc:
+        raise TrackError(f"{path}:1:1: {exc}") from None
     except OSError as exc:
-        raise TrackError(f"{path}: cannot read track file: {exc.strerror}") from exc
+        raise TrackError(f"{path}: cannot read track file: {exc.strerror or exc}") from exc
     try:
-        return YAML(typ="rt").load(text)
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise TrackError(f"{path}:{line}: not valid UTF-8 text") from None
+    try:
+        return bounded_yaml(MAX_TRACK_VALUES).load(text)
+    except MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+        raise TrackError(f"{where}: invalid YAML: {exc.problem or exc}") from None
     except YAMLError as exc:
         raise TrackError(f"{path}: invalid YAML: {exc}") from exc
+    except RecursionError:
+        raise TrackError(f"{path}: too deeply nested to read") from None
 
 
 def load_track_yaml(path: str | Path, **track_kwargs: Any) -> Track:
@@ -502,7 +521,13 @@ def read_csv_table(path: str | Path, n_cols: int) -> tuple[list[str] | None, Flo
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_limited(path, MAX_TRACK_BYTES).decode("utf-8-sig")
+    except TooLarge:
+        raise TrackError(f"{path}: larger than {MAX_TRACK_BYTES // 1024} KiB") from None
+    except ReadRefused as exc:
+        raise TrackError(f"{path}: {exc}") from None
+    except UnicodeDecodeError:
+        raise TrackError(f"{path}: not valid UTF-8 text") from None
     except OSError as exc:
         raise TrackError(f"{path}: cannot read: {exc.strerror}") from exc
     header: list[str] | None = None
