@@ -17,22 +17,23 @@ MAX_DOCUMENT_BYTES = 128 * 1024
 MAX_DOCUMENT_FILES = 32
 """Files one scenario may load through `extends` (each base counted every time it is named)."""
 
-MAX_YAML_VALUES = 5000
+MAX_YAML_VALUES = 2000
 """Keys and values (mappings, lists and scalars) of one scenario with its bases, aliases
 expanded (shipped ones: about 210). They are counted while each file is composed, so an alias
-bomb ("billion laughs") is refused before any of it is built. ruamel.yaml reads, and writes the
-resolved scenario back, at about 0.5 ms per value on a busy 2-core machine: 5000 values stay
-within a few seconds."""
+bomb ("billion laughs") is refused before any of it is built. ruamel.yaml reads a value in
+about 0.5 ms on a busy 2-core machine (a list of 6000 took 5 s to refuse at 5000): 2000 values
+stay around a second."""
 
 MAX_YAML_DEPTH = 32
 """Nesting of mappings and lists (scenarios nest 6 deep)."""
 
 MAX_TRACK_BYTES = 1024 * 1024
 """Text of one track file (`asrl track import` writes a point every 0.25 m: about 160 KiB per
-km of track)."""
+km of track). Large tracks are legitimate but slow to read: 250 KiB (6600 points) took 17 s."""
 
 MAX_TRACK_VALUES = 200_000
-"""Values of one track file, aliases expanded (5 per point)."""
+"""Values of one track file, aliases expanded (5 per point): an alias bomb in a track is refused
+as fast as in a scenario."""
 
 MAX_TRACK_LENGTH_M = 25_000.0
 """Length of a track's centerline (the shipped general track: 165 m; the longest race circuits

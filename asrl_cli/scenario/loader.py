@@ -52,6 +52,9 @@ DocPath = tuple[str | int, ...]
 PosFn = Callable[[int, int], SourcePos]  # ruamel's 0-based (line, col) -> SourcePos
 
 _CORE_TAG = "tag:yaml.org,2002:"
+_PLAIN_TAGS = {
+    _CORE_TAG + kind for kind in ("map", "seq", "str", "int", "float", "bool", "null", "timestamp")
+}
 _PLAIN_KEY = re.compile(r"[A-Za-z0-9_\-]+")
 _MISSING = object()
 
@@ -242,8 +245,10 @@ class _Converter:
 
     def convert(self, node: Any, path: DocPath) -> Any:
         tag = _tag_of(node)
-        if tag is not None and not tag.startswith(_CORE_TAG) and not isinstance(node, TaggedScalar):
-            self.problem(path, f"unsupported YAML tag {tag!r}")
+        known = tag is None or tag in _PLAIN_TAGS or isinstance(node, TaggedScalar)
+        if not known:  # !!python/object:..., !foo, !!set: never constructed, said as such
+            written = "!!" + tag.removeprefix(_CORE_TAG) if tag.startswith(_CORE_TAG) else tag
+            self.problem(path, f"unsupported YAML tag {written!r}")
             return None
         if isinstance(node, CommentedMap | CommentedSeq):
             if id(node) in self._active:
