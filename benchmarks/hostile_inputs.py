@@ -44,6 +44,7 @@ def outcome(run) -> str:
     first = next((line for line in lines if re.search(r":\d+:\d+: ", line)), None)
     if first is None:
         first = next((line for line in lines if "error" in line.lower() or "ok " in line), "")
+        first = first or (lines[0] if lines else "(no output)")
     first = re.sub(r"/tmp/[^/\s]+/", "", first)  # temporary folders are noise
     return first[:110]
 

@@ -157,7 +157,11 @@ CASES: list[Case] = [
     ),
     Case(
         "barrier parameter .nan",
-        {"param_nan.yaml": barrier('"norm(ego.p - other.p + ego.v) - D_s"', "{D_s: .nan}")},
+        {
+            "param_nan.yaml": barrier(
+                '"norm(ego.p - other.p + ego.v) - D_s + 0 * a_brake"', "{D_s: .nan, a_brake: 6.4}"
+            )
+        },
         r"param_nan\.yaml:9:\d+",
         r"params\.D_s: must be a finite number, got nan",
     ),
@@ -381,9 +385,13 @@ CASES: list[Case] = [
     ),
     Case(
         "a state vector of a million",
-        {"state_size.yaml": scenario(HOVER.replace("state: {p: 2, v: 2}", "state: {p: 1000000}"))},
+        {
+            "state_size.yaml": scenario(
+                HOVER.replace("state: {p: 2, v: 2}", "state: {p: 2, v: 1000000}")
+            )
+        },
         r"state_size\.yaml:6:\d+",
-        r"state\.p: must be less than or equal to 16",
+        r"state\.v: must be less than or equal to 16",
     ),
     Case(
         "a model step of 1e-300 s (1e299 integration steps)",

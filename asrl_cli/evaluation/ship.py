@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 from asrl_cli.envs.factory import compile_file, env_from_compiled
+from asrl_cli.evaluation.controllers import nominal_override
 from asrl_cli.evaluation.plots import plot_runs
 from asrl_cli.evaluation.runner import (
     BuiltinController,
@@ -16,6 +17,7 @@ from asrl_cli.evaluation.runner import (
     run_episodes,
     summarize,
 )
+from asrl_cli.scenario.loader import OptionOverride
 
 KEYS = (
     "success_rate",
@@ -39,7 +41,7 @@ def evaluate_policy_and_baselines(
 ) -> dict:
     """Summaries of the policy and of S-CBF at each gamma, over the same episode seeds."""
     seeds = episode_seeds(seed, episodes)
-    extra = [f"agents.ego.nominal.kind={nominal}"] if nominal else []
+    extra = [nominal_override(nominal)] if nominal else []
     compiled = compile_file(scenario, extra)
     env, controller = attach_policy(env_from_compiled(compiled), policy_path)
     metrics = getattr(env.unwrapped, "summary_metrics", None)
@@ -53,8 +55,14 @@ def evaluate_policy_and_baselines(
         )
     }
     for g in gammas:
+        option = f"--gammas {g}"  # a problem with one of them is reported against that one
         fixed = compile_file(
-            scenario, [*extra, "safety.class_k.gamma=fixed", f"safety.class_k.value={g}"]
+            scenario,
+            [
+                *extra,
+                OptionOverride("safety.class_k.gamma=fixed", option),
+                OptionOverride(f"safety.class_k.value={g}", option),
+            ],
         )
         env_g = env_from_compiled(fixed)
         out[f"S-CBF gamma={g:g}"] = summarize(
