@@ -514,6 +514,7 @@ def train(
 ) -> None:
     """Train an ASRL policy (PPO + PID-Lagrangian) with the scenario's `training:` block."""
     from asrl_cli.rl import session
+    from asrl_cli.scenario.loader import OptionOverride
 
     try:
         if resume is not None:
@@ -527,9 +528,11 @@ def train(
                 raise ValueError("give a scenario to train, or --resume RUN_DIR")
             overrides = list(set_ or [])
             if steps is not None:
-                overrides.append(f"training.total_steps={steps}")
+                overrides.append(
+                    OptionOverride(f"training.total_steps={steps}", f"--steps {steps}")
+                )
             if seed is not None:
-                overrides.append(f"training.seed={seed}")
+                overrides.append(OptionOverride(f"training.seed={seed}", f"--seed {seed}"))
             result = session.start(scenario, overrides, runs, progress=progress)
     except session.TrainingStopped as stop:
         _report_stopped_training(stop)

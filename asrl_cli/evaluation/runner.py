@@ -20,6 +20,11 @@ import numpy as np
 from asrl_cli import outputs
 from asrl_cli.provenance import provenance
 
+ADAPTIVE_NEEDS_A_CONTROLLER = (
+    "the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy "
+    "(or set safety.class_k.gamma: fixed with a value)"
+)
+
 
 class Controller(Protocol):
     def reset(self, seed: int | None = None) -> None: ...  # at each episode start
@@ -37,7 +42,7 @@ class BuiltinController:
         self.env = env.unwrapped
         self.heads = self.env.action_heads
         if self.heads.get("gamma"):
-            raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
+            raise ValueError(ADAPTIVE_NEEDS_A_CONTROLLER)
 
     def reset(self, seed: int | None = None) -> None:
         pass

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from asrl_cli import outputs
 from asrl_cli.envs.factory import compile_file, env_from_compiled
+from asrl_cli.evaluation.controllers import nominal_override
 from asrl_cli.evaluation.plots import plot_runs
 from asrl_cli.evaluation.runner import (
     BuiltinController,
@@ -23,6 +24,7 @@ from asrl_cli.evaluation.runner import (
 )
 from asrl_cli.provenance import describe, provenance
 from asrl_cli.rl.checkpoint import load_policy_file
+from asrl_cli.scenario.loader import OptionOverride
 
 KEYS = (
     "success_rate",
@@ -50,7 +52,7 @@ def evaluate_policy_and_baselines(
     :param label: the policy's name in the summaries (default: its path).
     """
     seeds = episode_seeds(seed, episodes)
-    extra = [f"agents.ego.nominal.kind={nominal}"] if nominal else []
+    extra = [nominal_override(nominal)] if nominal else []
     compiled = compile_file(scenario, extra)
     env, controller = attach_policy(env_from_compiled(compiled), policy_path)
     metrics = getattr(env.unwrapped, "summary_metrics", None)
@@ -64,8 +66,14 @@ def evaluate_policy_and_baselines(
         )
     }
     for g in gammas:
+        option = f"--gammas {g}"  # a problem with one of them is reported against that one
         fixed = compile_file(
-            scenario, [*extra, "safety.class_k.gamma=fixed", f"safety.class_k.value={g}"]
+            scenario,
+            [
+                *extra,
+                OptionOverride("safety.class_k.gamma=fixed", option),
+                OptionOverride(f"safety.class_k.value={g}", option),
+            ],
         )
         env_g = env_from_compiled(fixed)
         out[f"S-CBF gamma={g:g}"] = summarize(
