@@ -53,3 +53,13 @@ def test_tutorial_quotes_the_real_error(tmp_path):
         r"tutorial_hovercraft\.yaml:(\d+:\d+: [^\n(]*)", (DOCS / "tutorial.md").read_text()
     ).group(1)
     assert quoted in result.output, result.output
+
+
+def test_docs_replaces_an_existing_reference(tmp_path):
+    """`asrl docs` rewrites the file it is pointed at (an existing file is an output to replace,
+    not a directory in the way)."""
+    out = tmp_path / "dsl.md"
+    out.write_text("stale\n")
+    result = CliRunner().invoke(app, ["docs", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.read_text() == generate()
