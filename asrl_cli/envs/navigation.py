@@ -78,18 +78,25 @@ class NavigationEnv(gym.Env):
         self._rows_per_barrier = [
             compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
+        # The ego's bounded, actuated states (its velocity) as rows after the barrier rows.
+        self._bounds = compiled.state_bounds
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
             compiled.ego_plan.barriers,
             self._rows_per_barrier,
             compiled.gamma_groups,
+            bound_rows=self._bounds.n_rows if self._bounds else 0,
         )
         # The ego's SQP iterations as compiled calls: every barrier row against every
         # neighbour slot (the episode's unused slots are inactive rows).
         self.filter.attach_stage(
             build_rows_function(
-                compiled.ego_plan.barriers, self.model, self.model, compiled.max_agents - 1
+                compiled.ego_plan.barriers,
+                self.model,
+                self.model,
+                compiled.max_agents - 1,
+                bounds=self._bounds,
             )
         )
         # Controllers compiled to C once (cached on disk across processes).
@@ -116,6 +123,7 @@ class NavigationEnv(gym.Env):
             else None
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
+        exact = exact and (self._bounds is None or self._bounds.affine_in_u)
         self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
         self.ep: Episode | None = None
         self.last_filter: FilterResult | None = None
@@ -201,6 +209,10 @@ class NavigationEnv(gym.Env):
             # Output views into the QP's row arrays: the compiled rows land in place.
             w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
             start += r
+        if self._bounds is not None:  # rows of an infinite bound stay off
+            sl = slice(start, rows)
+            w.active[sl] = self._bounds.finite(ep.theta_filter)
+            w.bound_views = [w.h[None, sl], w.h_next[None, sl], w.grad[sl].reshape(1, -1)]
         if self.filter.stage is not None:
             self._bind_stage(ep, w)
         # The reactive robots' filters: each sees every other robot in a fixed number of
@@ -397,6 +409,8 @@ class NavigationEnv(gym.Env):
         for b, out in zip(self.compiled.ego_plan.barriers, w.ego_row_views, strict=True):
             xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
             b.rows_batch(w.x0, u_lin, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
+        if self._bounds is not None:
+            self._bounds.native_rows.batch(w.x0, u_lin, ep.theta_filter, out=w.bound_views)
 
     def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
         ep, w = self.ep, self.work
@@ -469,6 +483,7 @@ class _Workspace:
     mpc_views: dict = field(default_factory=dict)
     ego_params: dict = field(default_factory=dict)
     ego_row_views: list = field(default_factory=list)
+    bound_views: list = field(default_factory=list)  # the state-bound rows' outputs
     h: np.ndarray | None = None
     h_next: np.ndarray | None = None
     grad: np.ndarray | None = None

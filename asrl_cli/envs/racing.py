@@ -108,19 +108,22 @@ class RacingEnv(gym.Env):
         }
         self._tables()
         self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
+        self._bounds = compiled.state_bounds  # the ego's speed bounds, rows after the barriers
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
             compiled.ego_plan.barriers,
             self._rows,
             compiled.gamma_groups,
+            bound_rows=self._bounds.n_rows if self._bounds else 0,
         )
-        # Every barrier row of the ego in one compiled call (walls, and opponents in slots).
+        # Every row of the ego in one compiled call (walls, opponents in slots, state bounds).
         rows = build_rows_function(
             compiled.ego_plan.barriers,
             compiled.filter_model,
             compiled.opponent_model,
             self.max_opp,
+            bounds=self._bounds,
         )
         self._rows_fn = NativeFunction(rows)
         self.filter.attach_stage(rows)  # the SQP iterations as compiled calls of these rows
@@ -144,6 +147,7 @@ class RacingEnv(gym.Env):
             v_max_mps=ego.nominal.v_max_mps,
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
+        exact = exact and (self._bounds is None or self._bounds.affine_in_u)
         self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
         self.race: RaceState | None = None
         self.last_filter: FilterResult | None = None
@@ -248,6 +252,8 @@ class RacingEnv(gym.Env):
         for b, r in zip(self.compiled.ego_plan.barriers, self._rows, strict=True):
             self._active[start : start + (n - 1 if b.pairwise else 1)] = True
             start += r
+        if self._bounds is not None:  # rows of an infinite bound stay off
+            self._active[start:] = self._bounds.finite(theta_filter)
         if self.filter.stage is not None:
             self.filter.stage.bind(
                 self._views["x0"],

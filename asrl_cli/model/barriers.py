@@ -4,6 +4,17 @@ For the safety QP each barrier is needed in one form: its value now, its value o
 under a candidate input, and the gradient of the latter in u. The prediction uses the filter's
 model of the ego and a declared model of the neighbour (zero input, or static), so the
 constraint  h(x+) - h(x) >= -gamma h(x)  is the paper's discrete CBF condition (eq. 3/4).
+
+The simulator clips every state to its model's bounds after each step, so the prediction
+must reach the state the simulator reaches. A bounded state component that the input moves
+within one step (a double integrator's velocity) becomes two rows of the QP,
+lo <= x+_i <= hi (`compile_state_bounds`): where the QP is met without slack, the predicted
+state is inside the bounds and the clip changes nothing. A bounded component the input
+cannot move within one step (its position, under Euler), and every bounded component of a
+neighbour, is clipped inside the prediction itself. Rows rather than a clipped prediction
+for the actuated components: the clip's derivative in u is zero where it binds, so a QP
+linearised there could not see that a smaller input helps, and the rows keep h(f(x, u))
+affine in u where it was (the authors' QP has the same velocity rows, notes 2.6).
 """
 
 from __future__ import annotations
@@ -71,6 +82,93 @@ class CompiledBarrier:
         return self.native_values.batch(x_ego, x_other, theta_b)[0][:, 0]
 
 
+BOUND_CLAMP = 1e9  # an infinite bound enters its row (switched off) as this finite value
+
+
+@dataclass(eq=False)
+class StateBoundRows:
+    """The ego's bounded, actuated state components as rows of its safety QP.
+
+    Two rows per component, x+_i - lo_i >= 0 and hi_i - x+_i >= 0, with the bounds of the
+    filter's model params. In the filter's row form they have h = 0, so they read
+    h_next >= (1 - gamma) * 0 = 0 whatever gamma (and carry no OD-CBF gamma term)."""
+
+    labels: list[str]  # e.g. "v[1] <= upper bound", one per row
+    row_fn: ca.Function  # (x, u, theta) -> (h = 0 (k), margin at x+ (k), d margin / du' (nu, k))
+    finite_fn: ca.Function  # theta -> 1/0 per row: rows of an infinite bound are switched off
+    affine_in_u: bool  # the margins are affine in u: the linearised rows are exact
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.labels)
+
+    @cached_property
+    def native_rows(self) -> NativeFunction:
+        return NativeFunction(self.row_fn)
+
+    def finite(self, theta: np.ndarray) -> np.ndarray:
+        """Which rows have a finite bound under these model params."""
+        return np.asarray(self.finite_fn(theta)).ravel() > 0.5
+
+
+def _bounded_components(model: CompiledModel, x_next: ca.SX, u: ca.SX | None, theta: ca.SX):
+    """(actuated, unactuated): lists of (index, label, lo, hi) of the state components with a
+    bound that is not a constant infinity, split by whether x_next[i] depends on u."""
+    x_lo, x_hi, _, _ = model.bounds_fn(theta)
+    labels = [
+        f"{name}[{k}]" if size > 1 else name
+        for name, size in model.state.sizes.items()
+        for k in range(size)
+    ]
+    actuated, unactuated = [], []
+    for i in range(model.nx):
+        lo, hi = x_lo[i], x_hi[i]
+        unbounded = [b.is_constant() and not np.isfinite(float(b)) for b in (lo, hi)]
+        if all(unbounded):
+            continue
+        moved = u is not None and ca.depends_on(x_next[i], u)
+        (actuated if moved else unactuated).append((i, labels[i], lo, hi))
+    return actuated, unactuated
+
+
+def saturated_prediction(model: CompiledModel, x: ca.SX, u: ca.SX | None, theta: ca.SX) -> ca.SX:
+    """x+ of `model` with its bounded components that u does not move clipped as the simulator
+    clips them (u None: a neighbour under zero input, every bounded component clipped)."""
+    x_next = model.step_fn(x, ca.DM.zeros(model.nu) if u is None else u, theta)
+    _, unactuated = _bounded_components(model, x_next, u, theta)
+    parts = [x_next[i] for i in range(model.nx)]
+    for i, _, lo, hi in unactuated:
+        parts[i] = ca.fmin(ca.fmax(parts[i], lo), hi)
+    return ca.vertcat(*parts)
+
+
+def compile_state_bounds(model: CompiledModel) -> StateBoundRows | None:
+    """The rows of `model`'s bounded, actuated state components, or None if it has none."""
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    theta = ca.SX.sym("theta", len(model.param_names))
+    x_next = model.step_fn(x, u, theta)
+    actuated, _ = _bounded_components(model, x_next, u, theta)
+    if not actuated:
+        return None
+    margins, finite, labels = [], [], []
+    for i, label, lo, hi in actuated:
+        # Infinite bounds are clamped so the row's data stay finite; finite_fn switches it off.
+        margins += [x_next[i] - ca.fmax(lo, -BOUND_CLAMP), ca.fmin(hi, BOUND_CLAMP) - x_next[i]]
+        finite += [ca.fabs(lo) < BOUND_CLAMP, ca.fabs(hi) < BOUND_CLAMP]
+        labels += [f"{label} >= lower bound", f"{label} <= upper bound"]
+    margin = ca.vertcat(*margins)
+    grad = ca.jacobian(margin, u)
+    row_fn = ca.Function(
+        "state_bounds", [x, u, theta], [ca.SX.zeros(margin.shape[0]), margin, grad.T]
+    )
+    return StateBoundRows(
+        labels=labels,
+        row_fn=row_fn,
+        finite_fn=ca.Function("state_bounds_finite", [theta], [ca.vertcat(*finite)]),
+        affine_in_u=not ca.depends_on(grad, u),
+    )
+
+
 def agent_namespace(model: CompiledModel, x: ca.SX) -> dict[str, ca.SX]:
     """State vectors of an agent by name, for `ego.p` style access."""
     return model.state.split(x)
@@ -111,11 +209,12 @@ def compile_barrier(
     h = h_of(x_e, x_o)
     if h is None or len(ctx.problems) > n_before:
         return None
-    x_e_next = ego_model.step_fn(x_e, u, theta_e)
+    # The state the simulator reaches: see the module docstring for the actuated components.
+    x_e_next = saturated_prediction(ego_model, x_e, u, theta_e)
     if other_prediction == "static":
         x_o_next = x_o
     else:
-        x_o_next = other_model.step_fn(x_o, ca.DM.zeros(other_model.nu), theta_o)
+        x_o_next = saturated_prediction(other_model, x_o, None, theta_o)
     h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
@@ -136,10 +235,15 @@ def compile_barrier(
 
 
 def build_rows_function(
-    barriers: list[CompiledBarrier], model: CompiledModel, other_model: CompiledModel, n_others: int
+    barriers: list[CompiledBarrier],
+    model: CompiledModel,
+    other_model: CompiledModel,
+    n_others: int,
+    bounds: StateBoundRows | None = None,
 ) -> ca.Function:
     """All of an agent's barrier rows in one function: every pairwise barrier against
-    `n_others` neighbour slots, every single barrier once, in that barrier order.
+    `n_others` neighbour slots, every single barrier once, in that barrier order, then the
+    state-bound rows (if given).
 
     (x, u, X_others, theta, Theta_others, params) -> (h, h_next, grad) with X_others /
     Theta_others row by row and params the barriers' params concatenated; grad is rows x nu
@@ -166,6 +270,11 @@ def build_rows_function(
             hs.append(h)
             hns.append(hn)
             grads.append(g.T)
+    if bounds is not None:
+        h, hn, g = bounds.row_fn(x, u, theta)
+        hs.append(h)
+        hns.append(hn)
+        grads.append(g.T)
     grad = ca.vertcat(*grads)  # (rows, nu)
     return ca.Function(
         "rows", [x, u, xo, theta, to, params], [ca.vertcat(*hs), ca.vertcat(*hns), grad.T]

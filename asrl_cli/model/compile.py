@@ -11,7 +11,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
+from asrl_cli.model.barriers import (
+    CompiledBarrier,
+    StateBoundRows,
+    compile_barrier,
+    compile_state_bounds,
+)
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel, compile_model, resolve_dynamics
 from asrl_cli.scenario.expressions import Namespace
@@ -70,6 +75,7 @@ class CompiledScenario:
     gamma_groups: list[str]
     max_agents: int
     fallback_fn: ca.Function | None  # ego state -> input, for infeasible.policy 'brake'
+    state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
 
     @property
     def spec(self):
@@ -192,6 +198,7 @@ def compile_scenario(loaded: LoadedScenario):
         gamma_groups=groups,
         max_agents=max_agents,
         fallback_fn=fallback,
+        state_bounds=compile_state_bounds(ego_model),
     )
 
 

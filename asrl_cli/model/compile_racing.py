@@ -9,7 +9,12 @@ from pathlib import Path
 
 import casadi as ca
 
-from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
+from asrl_cli.model.barriers import (
+    CompiledBarrier,
+    StateBoundRows,
+    compile_barrier,
+    compile_state_bounds,
+)
 from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
@@ -31,6 +36,7 @@ class CompiledRacing:
     max_opponents: int
     fallback_fn: ca.Function | None
     track_path: Path
+    state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
 
     @property
     def spec(self):
@@ -140,6 +146,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         max_opponents=max_opponents,
         fallback_fn=fallback,
         track_path=track_path,
+        state_bounds=compile_state_bounds(ego_filter),
     )
 
 

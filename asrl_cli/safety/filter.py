@@ -13,6 +13,10 @@ because h_r is known. The QP variable is d = sigma (g - g_nom) with sigma = sqrt
 so p (g - g_nom)^2 has unit curvature in d whatever the penalty: a large p otherwise leaves
 ADMM badly conditioned and stopping at visibly suboptimal points.
 
+State-bound rows (the model's bounded, actuated states, see model/barriers.py) come after
+the barrier rows: h = 0 there, so they read h_next >= 0 at any gamma. Results report the
+barrier rows in h / slack / active and the bound rows' slack apart (bound_slack).
+
 Slacks only buy what no input can do: a problem is first solved with every slack held at 0
 (enumeration for 1-2 inputs and fixed gamma, else osqp), and only if that fails with the
 slacks priced at rho. Measured on the racing QP (OD-CBF at gamma 0.5, 20 seeded races, the
@@ -58,15 +62,16 @@ class InfeasibleSafetyError(RuntimeError):
 class FilterResult:
     u: np.ndarray  # the input applied
     u_qp: np.ndarray  # the QP solution (equal to u unless a fallback was used)
-    slack: np.ndarray  # per row, 0 where off
+    slack: np.ndarray  # per barrier row, 0 where off
     gamma: np.ndarray  # gamma used per group (the OD-CBF optimum for optimal_decay)
     status: str
     iterations: int
     solve_us: float
     infeasible: bool  # some slack was needed, or the solver failed
     fallback: bool  # the fallback input was applied
-    h: np.ndarray  # barrier value per row (0 where off)
-    active: np.ndarray  # rows in use
+    h: np.ndarray  # barrier value per barrier row (0 where off)
+    active: np.ndarray  # barrier rows in use
+    bound_slack: np.ndarray | None = None  # per state-bound row (None: the filter has none)
 
 
 @lru_cache(maxsize=32)
@@ -107,7 +112,8 @@ class SolveLog:
 
 
 class SafetyFilter:
-    """A CBF-QP over `n_inputs` inputs with up to `n_rows` barrier rows in `row_group` groups."""
+    """A CBF-QP over `n_inputs` inputs with up to `n_rows` rows in `row_group` groups, the last
+    `bound_rows` of them state-bound rows (h = 0: gamma does not enter them)."""
 
     def __init__(
         self,
@@ -126,8 +132,10 @@ class SafetyFilter:
         max_iter: int = 4000,
         rho: float = 1.0,
         polish: bool = True,
+        bound_rows: int = 0,
     ):
         self.nu, self.nr, self.ng = n_inputs, len(row_group), n_groups
+        self.n_barrier = self.nr - bound_rows  # rows [n_barrier, nr) are state-bound rows
         self.row_group = np.asarray(row_group, dtype=int)
         self.mode, self.policy = mode, policy
         self.gamma_range = gamma_range
@@ -211,14 +219,18 @@ class SafetyFilter:
         self._core = getattr(self.solver, "_solver", None)
 
     @classmethod
-    def for_barriers(cls, safety, n_inputs: int, barriers, rows_per_barrier, groups):
+    def for_barriers(
+        cls, safety, n_inputs: int, barriers, rows_per_barrier, groups, bound_rows: int = 0
+    ):
         """The filter of a scenario's `safety:` block: one row block per barrier (its rows,
-        e.g. one per possible neighbour), each row in its barrier's gamma group."""
+        e.g. one per possible neighbour), each row in its barrier's gamma group, then
+        `bound_rows` state-bound rows (in group 0: gamma does not enter them)."""
         row_group = np.concatenate(
             [
                 np.full(r, groups.index(b.group))
                 for r, b in zip(rows_per_barrier, barriers, strict=True)
             ]
+            + [np.zeros(bound_rows, dtype=int)]
         )
         ck, inf, solver = safety.class_k, safety.infeasible, safety.solver
         weights = None if safety.input_weights is None else np.array(safety.input_weights)
@@ -237,6 +249,7 @@ class SafetyFilter:
             max_iter=solver.max_iter,
             rho=solver.rho,
             polish=solver.polish,
+            bound_rows=bound_rows,
         )
 
     def reset(self) -> None:
@@ -351,7 +364,7 @@ class SafetyFilter:
             )
         use_fallback = infeasible and (self.policy == "brake" or not ok)
         u = self._fallback_input(fallback) if use_fallback else u_qp
-        return FilterResult(
+        return self._result(
             u=u,
             u_qp=u_qp,
             slack=slack,
@@ -363,6 +376,18 @@ class SafetyFilter:
             fallback=use_fallback,
             h=h,
             active=active,
+        )
+
+    def _result(self, *, slack, h, active, **fields) -> FilterResult:
+        """A FilterResult with the barrier rows in h / slack / active and the state-bound
+        rows' slack apart: h is 0 on those rows by construction and says nothing."""
+        nb = self.n_barrier
+        return FilterResult(
+            slack=slack[:nb],
+            h=h[:nb],
+            active=np.asarray(active[:nb], dtype=bool),
+            bound_slack=slack[nb:] if nb < self.nr else None,
+            **fields,
         )
 
     def solve_sqp(
@@ -460,7 +485,7 @@ class SafetyFilter:
 
     def _exact_result(self, u, gamma, solve_us: float, h, active) -> FilterResult:
         """A feasible QP's hard-constrained optimum: no slack, no fallback."""
-        return FilterResult(
+        return self._result(
             u=u,
             u_qp=u.copy(),
             slack=np.zeros(self.nr),
@@ -493,7 +518,7 @@ class SafetyFilter:
 
     def _nominal_result(self, u_ref: np.ndarray, rows: tuple, gamma: np.ndarray) -> FilterResult:
         h, _, _, active = rows
-        return FilterResult(
+        return self._result(
             u=u_ref.copy(),
             u_qp=u_ref.copy(),
             slack=np.zeros(self.nr),
@@ -584,7 +609,7 @@ class SafetyFilter:
         if self.policy == "raise":
             raise InfeasibleSafetyError(f"safety QP could not be solved: {status}")
         u = self._fallback_input(fallback)
-        return FilterResult(
+        return self._result(
             u=u,
             u_qp=u_ref.copy(),
             slack=np.zeros(self.nr),
