@@ -19,6 +19,7 @@ from asrl_cli.model.compile import CompiledScenario, sample
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
+from asrl_cli.safety.objective import build_state_target
 from asrl_cli.safety.small_qp import build_others_filter
 from asrl_cli.worlds.navigation import spawn
 
@@ -93,7 +94,7 @@ class NavigationEnv(gym.Env):
         self.filter.attach_stage(
             build_rows_function(
                 compiled.ego_plan.barriers,
-                self.model,
+                compiled.filter_model,
                 self.model,
                 compiled.max_agents - 1,
                 bounds=self._bounds,
@@ -125,6 +126,12 @@ class NavigationEnv(gym.Env):
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
         exact = exact and (self._bounds is None or self._bounds.affine_in_u)
         self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
+        # objective predicted_state: the QP's target is the input with which the filter model
+        # reaches the MPC's predicted next state (safety/objective.py)
+        self._state_target = None
+        if ego.safety.objective == "predicted_state":
+            target = build_state_target(self.model, compiled.filter_model)
+            self._state_target = NativeFunction(target)
         self.ep: Episode | None = None
         self.last_filter: FilterResult | None = None
         self.qp_log = SolveLog()  # ego QP solve times, for benchmarks
@@ -148,9 +155,7 @@ class NavigationEnv(gym.Env):
             theta[i] = model.params(
                 {k: sample(v, rng) for k, v in spec.agents.others.params.items()}
             )
-        theta_filter = theta[0].copy()
-        for k, v in self.compiled.ego_plan.filter_params.items():
-            theta_filter[model.param_names.index(k)] = v
+        theta_filter = self.compiled.ego_plan.filter_theta(model, theta[0])
         bounds = [model.bounds(t) for t in theta]
         x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
         barrier_params, reactive = self._draw_barrier_params(n, rng)
@@ -187,6 +192,7 @@ class NavigationEnv(gym.Env):
         u_nom = np.zeros((n, nu))
         w = _Workspace(
             u_nom=u_nom,
+            u_target=np.zeros((1, nu)),
             u=np.zeros((n, nu)),
             x0=ep.x[0],
             u_nom0=u_nom[0],
@@ -247,13 +253,17 @@ class NavigationEnv(gym.Env):
         """Barrier params per robot (row 0 the ego), and which other robots filter at all."""
         ego_plan, others_plan = self.compiled.ego_plan, self.compiled.others_plan
         params = {}
-        for b in dict.fromkeys(ego_plan.barriers + others_plan.barriers):
-            rows = np.tile(b.param_defaults, (n, 1))
-            if b in ego_plan.barriers:
-                rows[0] = ego_plan.draw(b, rng)
-            if b in others_plan.barriers:
-                rows[1:] = [others_plan.draw(b, rng) for _ in range(n - 1)]
-            params[b.name] = rows
+        # By name: the ego's and the others' compiled barriers differ where their prediction
+        # models do (safety.filter_dynamics, barrier_model), their params do not.
+        ego_b = {b.name: b for b in ego_plan.barriers}
+        others_b = {b.name: b for b in others_plan.barriers}
+        for name in dict.fromkeys([*ego_b, *others_b]):
+            rows = np.tile((ego_b.get(name) or others_b[name]).param_defaults, (n, 1))
+            if name in ego_b:
+                rows[0] = ego_plan.draw(ego_b[name], rng)
+            if name in others_b:
+                rows[1:] = [others_plan.draw(others_b[name], rng) for _ in range(n - 1)]
+            params[name] = rows
         reactive = np.zeros(n, dtype=bool)
         if others_plan.barriers:
             first = params[others_plan.barriers[0].name]
@@ -424,11 +434,14 @@ class NavigationEnv(gym.Env):
 
         if w.slot_x is not None:
             w.slot_x[: ep.n - 1] = ep.x[1:]  # the stage's neighbour slots
+        target = w.u_nom0
+        if self._state_target is not None:
+            out = [w.u_target]
+            self._state_target.batch(w.x0, w.u_nom0, w.theta0, ep.theta_filter, out=out)
+            target = w.u_target[0]
 
         # SQP refinement only for barriers that are not affine in u (exact rows need none).
-        res = self.filter.solve_sqp(
-            w.u_nom0, rows_at, gamma, self._sqp_iterations, fallback=fallback
-        )
+        res = self.filter.solve_sqp(target, rows_at, gamma, self._sqp_iterations, fallback=fallback)
         self.qp_log.record(res)
         self.last_filter = res
         return res
@@ -474,6 +487,7 @@ class _Workspace:
     """Per-episode buffers of the hot path (see NavigationEnv._workspace)."""
 
     u_nom: np.ndarray
+    u_target: np.ndarray  # the QP's target input (objective predicted_state)
     u: np.ndarray
     x0: np.ndarray
     u_nom0: np.ndarray

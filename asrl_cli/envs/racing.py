@@ -106,6 +106,8 @@ class RacingEnv(gym.Env):
         self._ctx_model = {
             k: self.model.param_names.index(k) for k in TRACK_CONTEXT if k in self.model.param_names
         }
+        fparams = compiled.filter_model.param_names  # the filter's model may name others
+        self._ctx_filter = {k: fparams.index(k) for k in TRACK_CONTEXT if k in fparams}
         self._tables()
         self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
         self._bounds = compiled.state_bounds  # the ego's speed bounds, rows after the barriers
@@ -203,9 +205,7 @@ class RacingEnv(gym.Env):
         opp = spec.agents.opponents
         for i in range(1, n):
             theta[i] = self.opp_model.params({k: sample(v, rng) for k, v in opp.params.items()})
-        theta_filter = theta[0].copy()
-        for k, v in self.compiled.ego_plan.filter_params.items():
-            theta_filter[self.model.param_names.index(k)] = v
+        theta_filter = self.compiled.ego_plan.filter_theta(self.model, theta[0])
         bounds = [self.model.bounds(t) for t in theta]
         x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
         scale = np.array([sample(opp.behaviour.speed_scale, rng) for _ in range(n - 1)])
@@ -389,6 +389,7 @@ class RacingEnv(gym.Env):
         }
         for name, col in self._ctx_model.items():
             race.theta[:, col] = values[name]
+        for name, col in self._ctx_filter.items():
             race.theta_filter[col] = values[name][0]
         for b in self.compiled.ego_plan.barriers:
             for name in TRACK_CONTEXT:

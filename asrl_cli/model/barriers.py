@@ -174,6 +174,18 @@ def agent_namespace(model: CompiledModel, x: ca.SX) -> dict[str, ca.SX]:
     return model.state.split(x)
 
 
+def with_overrides(model: CompiledModel, theta: ca.SX, overrides: dict[str, float]) -> ca.SX:
+    """theta with the named params replaced by constants (names not in the model are kept)."""
+    if not overrides:
+        return theta
+    return ca.vertcat(
+        *[
+            ca.SX(overrides[name]) if name in overrides else theta[i]
+            for i, name in enumerate(model.param_names)
+        ]
+    )
+
+
 def compile_barrier(
     spec: Barrier,
     ego_model: CompiledModel,
@@ -181,8 +193,10 @@ def compile_barrier(
     other_prediction: str,
     ctx: CompileContext,
     path: tuple,
+    prediction_params: dict[str, float] | None = None,
 ) -> CompiledBarrier | None:
-    """Compile h and its one-step-ahead row for the safety QP."""
+    """Compile h and its one-step-ahead row for the safety QP. `prediction_params` override
+    model params in the prediction of the ego and of the neighbour (a `barrier_model`)."""
     x_e = ca.SX.sym("ego", ego_model.nx)
     x_o = ca.SX.sym("other", other_model.nx)
     u = ca.SX.sym("u", ego_model.nu)
@@ -210,11 +224,13 @@ def compile_barrier(
     if h is None or len(ctx.problems) > n_before:
         return None
     # The state the simulator reaches: see the module docstring for the actuated components.
-    x_e_next = saturated_prediction(ego_model, x_e, u, theta_e)
+    over = prediction_params or {}
+    x_e_next = saturated_prediction(ego_model, x_e, u, with_overrides(ego_model, theta_e, over))
     if other_prediction == "static":
         x_o_next = x_o
     else:
-        x_o_next = saturated_prediction(other_model, x_o, None, theta_o)
+        theta_o_pred = with_overrides(other_model, theta_o, over)
+        x_o_next = saturated_prediction(other_model, x_o, None, theta_o_pred)
     h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])

@@ -60,10 +60,18 @@ class AgentSafetyPlan:
     active_if: ca.Function | None  # (barrier params of the first barrier) -> 1/0
     gamma: float | None
     filter_params: dict[str, float] = field(default_factory=dict)
+    filter_model: CompiledModel | None = None  # the ego's filter predicts itself with this
 
     def draw(self, barrier: CompiledBarrier, rng: np.random.Generator) -> np.ndarray:
         own = {k: sample(v, rng) for k, v in self.params.items() if k in barrier.param_names}
         return barrier.params(own)
+
+    def filter_theta(self, own_model: CompiledModel, theta: np.ndarray) -> np.ndarray:
+        """The filter model's params: the agent's own (by name), then `filter_model`'s."""
+        model = self.filter_model or own_model
+        names = own_model.param_names
+        shared = {n: theta[i] for i, n in enumerate(names) if n in model.param_names}
+        return model.params({**shared, **self.filter_params})
 
 
 @dataclass
@@ -78,6 +86,11 @@ class CompiledScenario:
     state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
 
     @property
+    def filter_model(self) -> CompiledModel:
+        """The model the ego's filter predicts itself with (safety.filter_dynamics)."""
+        return self.ego_plan.filter_model or self.model
+
+    @property
     def spec(self):
         return self.loaded.spec
 
@@ -90,7 +103,9 @@ def model_resolver(spec, ctx: CompileContext, base_dir, dt_s: float):
     """model_for(dynamics key, role) -> CompiledModel at step dt_s, compiled once per key."""
     models: dict[str, CompiledModel | None] = {}
 
-    def model_for(key: str, role: str, dt: float = dt_s) -> CompiledModel | None:
+    def model_for(
+        key: str, role: str, dt: float = dt_s, field: str = "dynamics"
+    ) -> CompiledModel | None:
         if (key, dt) in models:
             return models[(key, dt)]
         if key in spec.dynamics:
@@ -98,7 +113,8 @@ def model_resolver(spec, ctx: CompileContext, base_dir, dt_s: float):
         else:
             from asrl_cli.scenario.schema import DynamicsRef
 
-            ref, path = DynamicsRef(model=key), ("agents", role, "dynamics")
+            where = ("dynamics",) if field == "dynamics" else ("safety", field)
+            ref, path = DynamicsRef(model=key), ("agents", role, *where)
         resolved = resolve_dynamics(ref, ctx, path, base_dir)
         compiled = None
         if resolved is not None:
@@ -142,15 +158,17 @@ def compile_scenario(loaded: LoadedScenario):
             f"(ego uses '{spec.agents.ego.dynamics}'); params may differ per agent",
         )
     _check_navigation_model(ego_model, ctx)
+    ego_filter = filter_model_for(spec.agents.ego, "ego", ego_model, other_model, resolve, ctx)
     for role in ("ego", "others"):
         agent = getattr(spec.agents, role)
         ctx.guard(
             ("agents", role, "params"), lambda a=agent: ego_model.params({k: 0.0 for k in a.params})
         )
-        ctx.guard(
-            ("agents", role, "safety", "filter_model"),
-            lambda a=agent: ego_model.params(a.safety.filter_model),
-        )
+        if role == "others":
+            ctx.guard(
+                ("agents", role, "safety", "filter_model"),
+                lambda a=agent: ego_model.params(a.safety.filter_model),
+            )
         weights = agent.nominal.state_weights
         if len(weights) != ego_model.nx:
             ctx.error(
@@ -158,19 +176,25 @@ def compile_scenario(loaded: LoadedScenario):
                 f"needs {ego_model.nx} values (one per state), got {len(weights)}",
             )
 
-    barriers: dict[str, CompiledBarrier] = {}
     by_name = {b.name: (i, b) for i, b in enumerate(spec.safety.barriers)}
-    for i, b in enumerate(spec.safety.barriers):
-        compiled = compile_barrier(
-            b, ego_model, other_model, spec.safety.other_prediction, ctx, ("safety", "barriers", i)
-        )
-        if compiled is not None:
-            barriers[b.name] = compiled
+    ego_safety = spec.agents.ego.safety
+    # The ego's rows predict with its filter model (and barrier_model's params); the other
+    # robots' filters predict with their own model, so they get their own compiled barriers
+    # where the two differ.
+    n_problems = len(ctx.problems)
+    barriers = compile_barriers(
+        spec, ego_filter or ego_model, other_model, ctx, ego_safety.barrier_model
+    )
+    others_barriers = barriers
+    own_prediction = ego_filter is not None and ego_filter is not ego_model
+    if (own_prediction or ego_safety.barrier_model) and len(ctx.problems) == n_problems:
+        others_barriers = compile_barriers(spec, ego_model, other_model, ctx, {})
 
     plans = {
-        role: _plan(getattr(spec.agents, role), role, barriers, by_name, ctx)
-        for role in ("ego", "others")
+        "ego": _plan(spec.agents.ego, "ego", barriers, by_name, ctx),
+        "others": _plan(spec.agents.others, "others", others_barriers, by_name, ctx),
     }
+    plans["ego"].filter_model = ego_filter
     for j, b in enumerate(plans["others"].barriers):
         if not b.pairwise:
             ctx.error(
@@ -198,8 +222,57 @@ def compile_scenario(loaded: LoadedScenario):
         gamma_groups=groups,
         max_agents=max_agents,
         fallback_fn=fallback,
-        state_bounds=compile_state_bounds(ego_model),
+        state_bounds=compile_state_bounds(ego_filter or ego_model),
     )
+
+
+def compile_barriers(spec, ego_model, other_model, ctx, prediction_params) -> dict:
+    """Every barrier of `safety.barriers` by name, for an agent predicted with ego_model."""
+    barriers: dict[str, CompiledBarrier] = {}
+    for i, b in enumerate(spec.safety.barriers):
+        compiled = compile_barrier(
+            b,
+            ego_model,
+            other_model,
+            spec.safety.other_prediction,
+            ctx,
+            ("safety", "barriers", i),
+            prediction_params=prediction_params,
+        )
+        if compiled is not None:
+            barriers[b.name] = compiled
+    return barriers
+
+
+def filter_model_for(agent, role: str, own, other, resolve, ctx, dt: float | None = None):
+    """The model an agent's filter predicts itself with (`safety.filter_dynamics`, default its
+    own, at step dt), with `filter_model` and `barrier_model` checked against it."""
+    path = ("agents", role, "safety")
+    safety = agent.safety
+    model = own
+    if safety.filter_dynamics is not None and own is not None:
+        step = {} if dt is None else {"dt": dt}
+        model = resolve(safety.filter_dynamics, role, field="filter_dynamics", **step)
+        if model is not None and (
+            model.state.sizes != own.state.sizes or model.input.sizes != own.input.sizes
+        ):
+            ctx.error(
+                (*path, "filter_dynamics"),
+                f"the filter's model needs the agent's states {own.state.sizes} and inputs "
+                f"{own.input.sizes}, got {model.state.sizes} and {model.input.sizes}",
+            )
+            model = None
+    if model is None:
+        return None
+    ctx.guard((*path, "filter_model"), lambda: model.params(safety.filter_model))
+    for key in safety.barrier_model:
+        if key not in model.param_names:
+            ctx.error(
+                (*path, "barrier_model", key),
+                f"'{key}' is not a param of the filter's model {model.name} "
+                f"(params: {', '.join(model.param_names)})",
+            )
+    return model
 
 
 def _check_navigation_model(model: CompiledModel | None, ctx: CompileContext) -> None:

@@ -15,7 +15,7 @@ from asrl_cli.model.barriers import (
     compile_barrier,
     compile_state_bounds,
 )
-from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan
+from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan, filter_model_for
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
@@ -102,6 +102,14 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
     opponent = model_for(agents.opponents.dynamics, "opponents")
     ego_filter = model_for(agents.ego.dynamics, "ego", world.control_period_s)
     opponent_filter = model_for(agents.opponents.dynamics, "opponents", world.control_period_s)
+    ego_filter = filter_model_for(
+        agents.ego, "ego", ego_filter, opponent_filter, model_for, ctx, dt=world.control_period_s
+    )
+    if agents.ego.safety.objective != "nominal_input":
+        ctx.error(
+            ("agents", "ego", "safety", "objective"),
+            "racing planners predict no next state: the objective is nominal_input",
+        )
     for role, model in (("ego", ego), ("opponents", opponent)):
         if model is not None:
             _check_car(model, role, ctx)
@@ -121,10 +129,12 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             spec.safety.other_prediction,
             ctx,
             ("safety", "barriers", i),
+            prediction_params=agents.ego.safety.barrier_model,
         )
         if compiled is not None:
             barriers[b.name] = compiled
     plan = _plan(agents.ego, "ego", barriers, by_name, ctx)
+    plan.filter_model = ego_filter
     groups = list(dict.fromkeys(b.group for b in plan.barriers))
     if not agents.ego.safety.barriers:
         ctx.error(("agents", "ego", "safety", "barriers"), "the ego enforces no barrier")
@@ -134,7 +144,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             ("agents", "opponents", "max_count"),
             f"is {max_opponents}, below count {agents.opponents.count}",
         )
-    fallback = _fallback(spec, ego_filter, ctx)
+    fallback = _fallback(spec, ego, ctx)  # evaluated with the true params
     ctx.raise_if_any()
     return CompiledRacing(
         loaded=loaded,

@@ -278,8 +278,33 @@ class AgentSafety(Strict):
     )
     filter_model: dict[str, float] = Field(
         default_factory=dict,
-        description="Dynamics param overrides for the model the filter predicts with (the "
-        "authors' ego CBF uses kd 0.04, ka 0.1 against the true 0.06, 0.08: notes 2.1).",
+        description="Param overrides of the model the ego's filter predicts itself with "
+        "(`filter_dynamics`, default the agent's own). The state-bound rows and, unless "
+        "`barrier_model` says otherwise, the barrier rows use it. Shipped navigation: kd 0.04, "
+        "ka 0.1 against the true 0.06, 0.08, the values of the authors' CBF model (notes 2.1).",
+    )
+    filter_dynamics: str | None = Field(
+        None,
+        description="A key of `dynamics:` or a built-in model: the model the ego's filter "
+        "predicts itself with, with the agent's states and inputs (default: the agent's own "
+        "dynamics). Its params start from the agent's (by name), then `filter_model` applies.",
+    )
+    barrier_model: dict[str, float] = Field(
+        default_factory=dict,
+        description="Param overrides for the barrier rows' prediction only, applied to the "
+        "ego's filter model and to every neighbour's model (default none: barrier rows and "
+        "state-bound rows predict with the one filter model). The authors' ego QP predicts "
+        "its barrier rows with a pure double integrator (kd 0, ka 0: neighbours at constant "
+        "velocity) but its velocity rows with kd 0.04, ka 0.1 (notes 2.6).",
+    )
+    objective: Literal["nominal_input", "predicted_state"] = Field(
+        "nominal_input",
+        description="Ego only. nominal_input: the QP keeps the input close to the nominal "
+        "controller's (saturated) first input. predicted_state: close to the input with which "
+        "the filter model reaches the nominal controller's predicted next state (least "
+        "squares); the authors' objective ||x1 - x_nom,1||^2 (notes 2.6) has the same "
+        "minimiser when the filter model's input matrix is a multiple of the identity (the "
+        "navigation robots).",
     )
 
 

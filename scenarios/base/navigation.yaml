@@ -29,7 +29,15 @@ agents:
     nominal: {target: goal, horizon: 10}
     safety:
       barriers: [collision]
-      filter_model: {kd: 0.04, ka: 0.1}     # the filter's model is deliberately imperfect
+      # The filter's prediction model (declared, issue 14): the ego as the filter sees it is
+      # the double integrator with kd 0.04, ka 0.1 (true 0.06, 0.08: deliberately imperfect,
+      # the authors' CBF model values), for the barrier rows and the velocity-bound rows;
+      # each neighbour is its own model under zero input (safety.other_prediction), so its
+      # drag slows it. The authors' barrier rows instead predict a pure double integrator
+      # (no drag, gain 1) and neighbours at constant velocity; their kd/ka enter only their
+      # objective and velocity rows (notes 2.6). scenarios/navigation_authors_qp.yaml
+      # declares their QP exactly (filter_dynamics, barrier_model, objective).
+      filter_model: {kd: 0.04, ka: 0.1}
   others:
     dynamics: robot
     params: {a_max: 4.0}
