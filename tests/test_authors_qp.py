@@ -10,9 +10,10 @@ The authors' QP, as restated in the reference notes (2.1, 2.6), written out here
              u in [-a_max, a_max]^2
     minimise 1/2 |B_v u + A_v x0 - v_nom,1|^2 + 1/2 1e9 s^2
 
-On states recorded from the variant's own episodes, the filter's rows equal these to 1e-12,
-and its input equals the exact optimum of this QP (by active-set enumeration) wherever that
-optimum needs no slack.
+On states recorded from the variant's own episodes, the filter's barrier rows equal these to
+1e-12, its velocity constraints (each affine in one input, so folded into that step's input
+bounds) equal the velocity rows intersected with the input box to 1e-12, and its input equals
+the exact optimum of this QP (by active-set enumeration) wherever that optimum needs no slack.
 """
 
 from __future__ import annotations
@@ -81,13 +82,14 @@ def _record(episodes: int = 6):
     calls = []
     solve_sqp = inner.filter.solve_sqp
 
-    def recording(target, rows_at, gamma, iterations, fallback=None, **kw):
-        lo, hi = inner.filter._u_lo, inner.filter._u_hi
+    def recording(target, rows_at, gamma, iterations, fallback=None, box=None, **kw):
+        ep_lo, ep_hi = inner.filter._episode_box  # the filter intersects the two
+        lo, hi = np.maximum(box[0], ep_lo), np.minimum(box[1], ep_hi)
         u_lin = np.clip(target, lo, hi)
         rows = [np.array(a, copy=True) for a in rows_at(u_lin)]
-        res = solve_sqp(target, rows_at, gamma, iterations, fallback=fallback, **kw)
+        res = solve_sqp(target, rows_at, gamma, iterations, fallback=fallback, box=box, **kw)
         ep = inner.ep
-        calls.append((ep.x.copy(), u_lin, rows, inner.work.u_nom0.copy(), res, gamma[0]))
+        calls.append((ep.x.copy(), u_lin, rows, (lo, hi), inner.work.u_nom0.copy(), res, gamma[0]))
         return res
 
     inner.filter.solve_sqp = recording
@@ -104,7 +106,7 @@ def test_rows_and_solution_equal_the_authors_qp():
     inner, calls = _record()
     n_barrier = inner.filter.n_barrier
     compared = solved_same = binding = 0
-    for x, u_lin, (h, h_next, grad, active), u_mpc, res, gamma in calls:
+    for x, u_lin, (h, h_next, grad, active), (lo, hi), u_mpc, res, gamma in calls:
         n = len(x)
         g, r, a_v, b_v = authors_rows(x[0], x[1:], gamma)
         # Barrier rows: ours are h, h_next(u_lin) and grad; the row is
@@ -113,14 +115,11 @@ def test_rows_and_solution_equal_the_authors_qp():
         np.testing.assert_allclose(grad[ours], g[: n - 1, :2], rtol=0, atol=1e-12)
         ours_rhs = (1 - gamma) * h[ours] - (h_next[ours] - grad[ours] @ u_lin)
         np.testing.assert_allclose(ours_rhs, r[: n - 1], rtol=0, atol=1e-12)
-        assert active[ours].all() and not active[n - 1 : n_barrier].any()
-        # Velocity rows: ours are x+_v - (-v_max) >= 0 and v_max - x+_v >= 0 per component.
-        bound_grad, bound_value = grad[n_barrier:], h_next[n_barrier:] - grad[n_barrier:] @ u_lin
-        for i in range(2):
-            np.testing.assert_allclose(bound_grad[2 * i], b_v * np.eye(2)[i], atol=1e-12)
-            np.testing.assert_allclose(bound_grad[2 * i + 1], -b_v * np.eye(2)[i], atol=1e-12)
-            np.testing.assert_allclose(bound_value[2 * i], a_v[i] + V_MAX, atol=1e-12)
-            np.testing.assert_allclose(bound_value[2 * i + 1], V_MAX - a_v[i], atol=1e-12)
+        assert active[ours].all() and not active[n - 1 :].any()
+        assert len(h) == n_barrier  # the velocity constraints are input bounds, not rows
+        # Velocity rows within the input box: u_i in [(-v_max - A_v x0) / b, (v_max - ...) / b].
+        np.testing.assert_allclose(lo, np.maximum(-A_MAX, (-V_MAX - a_v) / b_v), atol=1e-12)
+        np.testing.assert_allclose(hi, np.minimum(A_MAX, (V_MAX - a_v) / b_v), atol=1e-12)
         compared += 1
         # The solution: the authors' objective tracks the MPC's predicted next velocity.
         v = x[0, 2:]

@@ -108,11 +108,11 @@ def test_env_filter_takes_the_stage_and_matches_the_numpy_path(scenario, gamma):
     solve_sqp = filt.solve_sqp
     counts = collections.Counter()
 
-    def both(u_nom, rows_at, g, iterations, fallback=None):
+    def both(u_nom, rows_at, g, iterations, fallback=None, **kw):  # kw: the step's box
         stage, filt.stage = filt.stage, None
-        want = solve_sqp(u_nom, rows_at, g, iterations, fallback=fallback)
+        want = solve_sqp(u_nom, rows_at, g, iterations, fallback=fallback, **kw)
         filt.stage = stage
-        got = solve_sqp(u_nom, rows_at, g, iterations, fallback=fallback)
+        got = solve_sqp(u_nom, rows_at, g, iterations, fallback=fallback, **kw)
         assert got.status == want.status
         np.testing.assert_allclose(got.u, want.u, atol=1e-9)
         counts[got.status] += 1

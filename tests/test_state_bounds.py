@@ -10,6 +10,7 @@ model with bounded velocity and position.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.runner import BuiltinController
@@ -18,9 +19,9 @@ from asrl_cli.scenario.registry import shipped_dir
 TOL = 1e-6  # the SQP's tolerance on a row (exact rows meet it to rounding)
 BASE = (shipped_dir("scenarios") / "base" / "navigation.yaml").resolve()
 
-BOUNDED_ROBOT = f"""
+BOUNDED_ROBOT = """
 asrl: 1
-extends: {BASE}
+extends: {base}
 name: bounded_robot
 world: {{n_agents: 5, action_noise: 0.0, frame_skip: 1}}
 dynamics:
@@ -28,7 +29,7 @@ dynamics:
     state: {{p: 2, v: 2}}
     input: {{a: 2}}
     params: {{c: 0.3, v_fwd: 3.0, v_back: 1.5, a_max: 4.0, wall: 32.0}}
-    ode: {{p: "v", v: "a - c * v"}}
+    ode: {{p: "v", v: "{accel} - c * v"}}
     bounds: {{p: ["-2", "wall"], v: ["-v_back", "v_fwd"], a: ["-a_max", "a_max"]}}
     integrator: euler
 agents:
@@ -135,12 +136,21 @@ def test_navigation_robot_meets_the_condition_at_the_clipped_state():
     assert clip_mattered >= 500  # the nominal input would have left the bounds this often
 
 
-def test_user_model_with_bounded_velocity_and_position(tmp_path):
+@pytest.mark.parametrize(
+    "accel, folds",
+    [
+        ("a", True),  # each velocity moved by one input: that step's input bounds
+        ("[a[0] + 0.3 * a[1], a[1] - 0.3 * a[0]]", False),  # coupled: QP rows
+    ],
+)
+def test_user_model_with_bounded_velocity_and_position(tmp_path, accel, folds):
     path = tmp_path / "bounded_robot.yaml"
-    path.write_text(BOUNDED_ROBOT)
+    path.write_text(BOUNDED_ROBOT.format(base=BASE, accel=accel))
     # `{}` replaces the base's filter_model (kd, ka): the filter predicts with the true model.
     env = env_from_compiled(compile_file(str(path), ["agents.ego.safety.filter_model={}"]))
     compiled = env.unwrapped.compiled
+    assert compiled.state_bounds.folds_into_box == folds
+    assert env.unwrapped.filter.n_barrier == env.unwrapped.filter.nr - (0 if folds else 4)
     # Velocity is moved by the input within a step (rows); position is not (clipped in the
     # barriers' prediction instead).
     assert [label.split(" ")[0] for label in compiled.state_bounds.labels] == [

@@ -79,8 +79,11 @@ class NavigationEnv(gym.Env):
         self._rows_per_barrier = [
             compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
-        # The ego's bounded, actuated states (its velocity) as rows after the barrier rows.
-        self._bounds = compiled.state_bounds
+        # The ego's bounded, actuated states (its velocity): each step's input bounds where
+        # each is affine in one input (the shipped robots), else rows after the barrier rows.
+        bounds = compiled.state_bounds
+        self._box = bounds if bounds is not None and bounds.folds_into_box else None
+        self._bounds = bounds if bounds is not None and self._box is None else None
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
@@ -219,6 +222,7 @@ class NavigationEnv(gym.Env):
             sl = slice(start, rows)
             w.active[sl] = self._bounds.finite(ep.theta_filter)
             w.bound_views = [w.h[None, sl], w.h_next[None, sl], w.grad[sl].reshape(1, -1)]
+        w.box = [np.zeros((1, nu)), np.zeros((1, nu)), np.zeros((1, 1))]
         if self.filter.stage is not None:
             self._bind_stage(ep, w)
         # The reactive robots' filters: each sees every other robot in a fixed number of
@@ -440,8 +444,15 @@ class NavigationEnv(gym.Env):
             self._state_target.batch(w.x0, w.u_nom0, w.theta0, ep.theta_filter, out=out)
             target = w.u_target[0]
 
+        box = None
+        if self._box is not None:  # this step's input bounds from the state bounds
+            self._box.native_box.batch(w.x0, ep.theta_filter, out=w.box)
+            box = (w.box[0][0], w.box[1][0], w.box[2][0, 0] > 0.5)
+
         # SQP refinement only for barriers that are not affine in u (exact rows need none).
-        res = self.filter.solve_sqp(target, rows_at, gamma, self._sqp_iterations, fallback=fallback)
+        res = self.filter.solve_sqp(
+            target, rows_at, gamma, self._sqp_iterations, fallback=fallback, box=box
+        )
         self.qp_log.record(res)
         self.last_filter = res
         return res
@@ -498,6 +509,7 @@ class _Workspace:
     ego_params: dict = field(default_factory=dict)
     ego_row_views: list = field(default_factory=list)
     bound_views: list = field(default_factory=list)  # the state-bound rows' outputs
+    box: list = field(default_factory=list)  # the state bounds as input bounds (lo, hi, met)
     h: np.ndarray | None = None
     h_next: np.ndarray | None = None
     grad: np.ndarray | None = None

@@ -110,7 +110,16 @@ class RacingEnv(gym.Env):
         self._ctx_filter = {k: fparams.index(k) for k in TRACK_CONTEXT if k in fparams}
         self._tables()
         self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
-        self._bounds = compiled.state_bounds  # the ego's speed bounds, rows after the barriers
+        # The ego's speed bounds: each step's bounds on a where they fold into the input box
+        # (the shipped cars), else rows after the barrier rows.
+        bounds = compiled.state_bounds
+        self._box = bounds if bounds is not None and bounds.folds_into_box else None
+        self._bounds = bounds if bounds is not None and self._box is None else None
+        self._box_out = [
+            np.zeros((1, self.model.nu)),
+            np.zeros((1, self.model.nu)),
+            np.zeros((1, 1)),
+        ]
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
@@ -455,10 +464,15 @@ class RacingEnv(gym.Env):
         n_opp = race.n - 1  # the opponents' rows see this step's states and track context
         self._opp_x[:n_opp] = race.x[1:]
         self._opp_theta[:n_opp] = race.theta[1:]
+        box = None
+        if self._box is not None:  # this step's input bounds from the state bounds
+            out = self._box_out
+            self._box.native_box.batch(self._views["x0"], race.theta_filter, out=out)
+            box = (out[0][0], out[1][0], out[2][0, 0] > 0.5)
         # The wall and opponent barriers are not affine in (a, beta): near h = 0 one
         # linearisation can miss, so the rows are refined at the solution (SQP).
         return self.filter.solve_sqp(
-            u_nom, self._barrier_rows, gamma, self._sqp_iterations, fallback=fallback
+            u_nom, self._barrier_rows, gamma, self._sqp_iterations, fallback=fallback, box=box
         )
 
     def _barrier_rows(self, u_lin: np.ndarray):

@@ -87,24 +87,36 @@ BOUND_CLAMP = 1e9  # an infinite bound enters its row (switched off) as this fin
 
 @dataclass(eq=False)
 class StateBoundRows:
-    """The ego's bounded, actuated state components as rows of its safety QP.
+    """The ego's bounded, actuated state components as constraints of its safety QP.
 
-    Two rows per component, x+_i - lo_i >= 0 and hi_i - x+_i >= 0, with the bounds of the
-    filter's model params. In the filter's row form they have h = 0, so they read
-    h_next >= (1 - gamma) * 0 = 0 whatever gamma (and carry no OD-CBF gamma term)."""
+    Two per component, x+_i - lo_i >= 0 and hi_i - x+_i >= 0, with the bounds of the
+    filter's model params. Where each is affine in a single input (a double integrator's
+    velocity, a car's speed: `folds_into_box`), they are that input's bounds for the step,
+    `box_fn`, and the QP keeps its size. Otherwise they are QP rows, `row_fn`: in the filter's
+    row form h = 0, so they read h_next >= (1 - gamma) * 0 = 0 whatever gamma (and carry no
+    OD-CBF gamma term)."""
 
     labels: list[str]  # e.g. "v[1] <= upper bound", one per row
     row_fn: ca.Function  # (x, u, theta) -> (h = 0 (k), margin at x+ (k), d margin / du' (nu, k))
     finite_fn: ca.Function  # theta -> 1/0 per row: rows of an infinite bound are switched off
     affine_in_u: bool  # the margins are affine in u: the linearised rows are exact
+    box_fn: ca.Function | None  # (x, theta) -> (u_lo, u_hi, met), where folds_into_box
 
     @property
     def n_rows(self) -> int:
         return len(self.labels)
 
+    @property
+    def folds_into_box(self) -> bool:
+        return self.box_fn is not None
+
     @cached_property
     def native_rows(self) -> NativeFunction:
         return NativeFunction(self.row_fn)
+
+    @cached_property
+    def native_box(self) -> NativeFunction:
+        return NativeFunction(self.box_fn)
 
     def finite(self, theta: np.ndarray) -> np.ndarray:
         """Which rows have a finite bound under these model params."""
@@ -161,11 +173,44 @@ def compile_state_bounds(model: CompiledModel) -> StateBoundRows | None:
     row_fn = ca.Function(
         "state_bounds", [x, u, theta], [ca.SX.zeros(margin.shape[0]), margin, grad.T]
     )
+    affine = not ca.depends_on(grad, u)
     return StateBoundRows(
         labels=labels,
         row_fn=row_fn,
         finite_fn=ca.Function("state_bounds_finite", [theta], [ca.vertcat(*finite)]),
-        affine_in_u=not ca.depends_on(grad, u),
+        affine_in_u=affine,
+        box_fn=_input_box(margin, grad, x, u, theta) if affine else None,
+    )
+
+
+def _input_box(margin, grad, x, u, theta) -> ca.Function | None:
+    """The margins as per-step input bounds, if each is affine in one input only:
+    c + g u_k >= 0 is u_k >= -c / g for g > 0 and u_k <= -c / g for g < 0. `met` is 0 where a
+    margin no input moves (g = 0 at this state) is already negative."""
+    nu = u.shape[0]
+    which = []
+    for r in range(margin.shape[0]):
+        moved = [k for k in range(nu) if ca.depends_on(margin[r], u[k])]
+        if len(moved) != 1:
+            return None
+        which.append(moved[0])
+    zero = ca.DM.zeros(nu)
+    c = ca.substitute(margin, u, zero)
+    lo, hi = [-ca.inf] * nu, [ca.inf] * nu
+    met = ca.SX(1)
+    for r, k in enumerate(which):
+        g = ca.substitute(grad[r, k], u, zero)
+        moves = ca.fabs(g) > 1e-12
+        edge = -c[r] / ca.if_else(moves, g, 1.0)
+        lo[k] = ca.if_else(moves * (g > 0), ca.fmax(lo[k], edge), lo[k])
+        hi[k] = ca.if_else(moves * (g < 0), ca.fmin(hi[k], edge), hi[k])
+        met = met * ca.if_else(moves, 1, c[r] >= 0)
+    return ca.Function(
+        "state_bound_box",
+        [x, theta],
+        [ca.vertcat(*lo), ca.vertcat(*hi), met],
+        ["x", "theta"],
+        ["u_lo", "u_hi", "met"],
     )
 
 

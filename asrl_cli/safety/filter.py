@@ -13,9 +13,11 @@ because h_r is known. The QP variable is d = sigma (g - g_nom) with sigma = sqrt
 so p (g - g_nom)^2 has unit curvature in d whatever the penalty: a large p otherwise leaves
 ADMM badly conditioned and stopping at visibly suboptimal points.
 
-State-bound rows (the model's bounded, actuated states, see model/barriers.py) come after
-the barrier rows: h = 0 there, so they read h_next >= 0 at any gamma. Results report the
-barrier rows in h / slack / active and the bound rows' slack apart (bound_slack).
+State bounds (the model's bounded, actuated states, see model/barriers.py) enter in one of
+two forms. Where each is affine in a single input they are that step's input bounds
+(`solve_sqp(box=...)`): the QP keeps its size. Otherwise they are rows after the barrier
+rows, with h = 0, so they read h_next >= 0 at any gamma. Results report the barrier rows in
+h / slack / active and the state bounds' violation apart (bound_slack).
 
 Slacks only buy what no input can do: a problem is first solved with every slack held at 0
 (enumeration for 1-2 inputs and fixed gamma, else osqp), and only if that fails with the
@@ -201,6 +203,7 @@ class SafetyFilter:
         per_row = nu + (1 if ng else 0) + 1
         self._barrier_block = self._triplet_values[: nr * per_row].reshape(nr, per_row)
         self._u_lo, self._u_hi = np.full(nu, -np.inf), np.full(nu, np.inf)
+        self._episode_box = (self._u_lo.copy(), self._u_hi.copy())  # set_input_bounds
         self.solver = osqp.OSQP()
         self.solver.setup(
             p_matrix,
@@ -267,6 +270,7 @@ class SafetyFilter:
         self._lower[s] = np.maximum(u_lo, -OSQP_INFTY)
         self._upper[s] = np.minimum(u_hi, OSQP_INFTY)
         self._u_lo, self._u_hi = self._lower[s].copy(), self._upper[s].copy()
+        self._episode_box = (self._u_lo.copy(), self._u_hi.copy())
         half = 0.5 * (self._u_hi - self._u_lo)
         self._scale = np.where((half > 1e-9) & (half < 1e9), half, 1.0)
         self._lower[s] = self._u_lo / self._scale
@@ -398,6 +402,7 @@ class SafetyFilter:
         iterations: int,
         fallback: Callable[[], np.ndarray] | None = None,
         tol: float = SQP_TOL,
+        box: tuple | None = None,
     ) -> FilterResult:
         """solve() with SQP refinement for barriers that are not affine in u.
 
@@ -406,7 +411,45 @@ class SafetyFilter:
         (within tol) the loop stops, else it re-linearises there, up to `iterations` times. So
         the extra cost is one row evaluation per step away from the constraints.
         With a bound stage (attach_stage) the same iterations run compiled; this numpy/osqp
-        path then only decides the calls a stage cannot (non-finite or infeasible rows)."""
+        path then only decides the calls a stage cannot (non-finite or infeasible rows).
+        `box` = (lo, hi, met): this step's input bounds within the episode's (the state bounds
+        folded into the input box, `StateBoundRows.box_fn`). Where they leave no input (an
+        empty box, or met false) the input nearest to them is used and the result is
+        infeasible, under the `infeasible` policy."""
+        if box is None:
+            return self._solve_sqp(u_nom, rows_at, gamma, iterations, fallback, tol)
+        ep_lo, ep_hi = self._episode_box
+        lo, hi = np.maximum(box[0], ep_lo), np.minimum(box[1], ep_hi)
+        gap = np.maximum(lo - hi, 0.0)
+        met = bool(box[2]) and not gap.any()
+        if not met:  # the nearest input to the bounds within the episode's box
+            mid = np.where(lo > ep_hi, ep_hi, np.where(hi < ep_lo, ep_lo, 0.5 * (lo + hi)))
+            at = np.clip(mid, ep_lo, ep_hi)
+            lo, hi = np.where(gap > 0, at, lo), np.where(gap > 0, at, hi)
+        self._use_box(lo, hi)
+        try:
+            res = self._solve_sqp(u_nom, rows_at, gamma, iterations, fallback, tol)
+        finally:
+            self._use_box(ep_lo, ep_hi)
+        res.bound_slack = gap
+        if not met:
+            if self.policy == "raise":
+                raise InfeasibleSafetyError("no input keeps the state within its bounds")
+            res.infeasible = True
+            if self.policy == "brake":
+                res.u, res.fallback = self._fallback_input(fallback), True
+        return res
+
+    def _use_box(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Input bounds of the paths that follow (exact, stage, osqp's box rows)."""
+        s = slice(self.nr, self.nr + self.nu)
+        self._u_lo, self._u_hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+        self._lower[s] = self._u_lo / self._scale
+        self._upper[s] = self._u_hi / self._scale
+        if self.stage is not None:
+            self.stage.lo[:], self.stage.hi[:] = self._u_lo, self._u_hi
+
+    def _solve_sqp(self, u_nom, rows_at, gamma, iterations, fallback, tol) -> FilterResult:
         stage = self.stage
         if stage is not None and stage.row_inputs is not None and tol == SQP_TOL:
             return self._solve_staged(u_nom, rows_at, gamma, iterations, fallback)
