@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from asrl_cli.behaviours.constrained_mpc import ConstrainedMpc
 from asrl_cli.behaviours.mpc import build_lq_mpc
 from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import CompiledScenario, sample
@@ -109,6 +110,13 @@ class NavigationEnv(gym.Env):
             role: NativeFunction(build_lq_mpc(self.model, getattr(agents, role).nominal.horizon))
             for role in ("ego", "others")
         }
+        # nominal.constrained: the bounds hold over the horizon (the Riccati input is its
+        # fallback where osqp fails)
+        self._constrained = {
+            role: ConstrainedMpc(self.model, getattr(agents, role).nominal.horizon)
+            for role in ("ego", "others")
+            if getattr(agents, role).nominal.constrained
+        }
         self._mpc_weights = {
             role: (
                 np.asarray(getattr(agents, role).nominal.state_weights, dtype=float),
@@ -184,6 +192,9 @@ class NavigationEnv(gym.Env):
             owners=owners,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
+        for role, mpc in self._constrained.items():
+            rows = slice(0, 1) if role == "ego" else slice(1, n)
+            mpc.reset(x_lo[rows], x_hi[rows], u_lo[rows], u_hi[rows])
         self.work = self._workspace(self.ep)
         self.last_filter = None
         return self._observe(), {"n_agents": n, "d_s_others": self._others_param("D_s")}
@@ -373,6 +384,10 @@ class NavigationEnv(gym.Env):
             q, r = self._mpc_weights[role]
             self._mpc[role].batch(x, target, theta, q, r, out=[out])
         np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
+        for role, mpc in self._constrained.items():
+            x, target, theta, out = w.mpc_views[role]
+            q, r = self._mpc_weights[role]
+            mpc.solve(x, target, theta, q, r, fallback=out.copy(), out=out)
 
     def _bind_stage(self, ep: Episode, w: _Workspace) -> None:
         """The stage's row inputs: the neighbours in max_agents - 1 slots (unused ones far

@@ -241,6 +241,12 @@ class Nominal(Strict):
         [10.0, 10.0, 1.0, 1.0], description="Diagonal of Q (paper appendix)."
     )
     input_weight: float = Field(0.02, gt=0, description="R = input_weight * I (paper appendix).")
+    constrained: bool = Field(
+        False,
+        description="False: the unconstrained LQ problem (Riccati), its first input saturated "
+        "at the input bounds. True: the model's input and state bounds hold over the whole "
+        "horizon, a QP per robot solved by osqp, as the authors' MPC (notes 2.5); slower.",
+    )
     waypoint_range_m: float = Field(1.0, gt=0, description="Waypoint box half-size (notes 2.5).")
     waypoint_residual: bool = Field(
         False,
