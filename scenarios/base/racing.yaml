@@ -1,5 +1,28 @@
 # Multi-agent racing, the paper's second domain. Numbers follow the paper's appendix and the
 # authors' code (reference notes section 3) unless a comment says otherwise.
+#
+# Barrier forms (issue 14). Opponent: the paper's r_dot + sqrt(a_max (1 - v/v_max) (r - D_s))
+# reads as the braking-distance condition r - D_s >= r_dot^2 / (2 d) with d = a_max (1 - v/8)
+# / 2: it assumes the closing speed can fall at 4.76 m/s^2 at standstill, fading to 0 at
+# 8 m/s. The kinematic bicycle brakes at its input bound, |a| <= a_max = 9.51 m/s^2, at every
+# speed (v' = a; the bound does not fade), so the assumed braking is deliverable whenever the
+# opponent is within 60 deg of the heading (9.51 cos 60 = 4.76). The authors' code assumes
+# d = 1 - v/8 <= 1 m/s^2 instead (racing_2opp_authors_opponent: h = r - min(r_dot, 0)^2 /
+# (2 (1 - v/8)) - 0.78), a tenth of what the car can brake. S-CBF, built-in controller, 100
+# seeded episodes (asrl eval --scenario S --gamma G --episodes 100 --seed 0), collision rate
+# (wall / opponent) and win rate:
+#   gamma 0.1: paper form 0.72 (0.67 / 0.05), wins 0.27;  authors' form 0.84 (0.82 / 0.02), 0.15
+#   gamma 0.5: paper form 0.20 (0.04 / 0.16), wins 0.79;  authors' form 0.15 (0.02 / 0.13), 0.80
+#   gamma 0.9: paper form 0.24 (0.01 / 0.23), wins 0.75;  authors' form 0.13 (0.00 / 0.13), 0.82
+# Neither dominates (mean over the three: 0.39 vs 0.37): the authors' margin cuts opponent
+# contacts at every gamma, but at gamma 0.1 its rows crowd the ego into the walls. The paper's
+# form stays: it is the paper's equation and its braking is one the car has. (Its remaining
+# opponent contacts cannot come from braking the car lacks; one candidate, not measured here:
+# opponents are predicted at constant velocity while they slow for corners.) Walls: the paper writes the lateral
+# braking term dey^2 / a_brake; ours (and the authors' code) is max(dey, 0)^2 / (2 a_lat):
+# the stopping distance of the lateral speed towards that wall only, since moving away from a
+# wall needs no room to stop, and v^2 / (2 a) is that distance (the paper's form counts both
+# directions, at twice the distance).
 asrl: 1
 name: racing_base
 description: >
