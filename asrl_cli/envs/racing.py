@@ -106,9 +106,21 @@ class RacingEnv(gym.Env):
         self._ctx_model = {
             k: self.model.param_names.index(k) for k in TRACK_CONTEXT if k in self.model.param_names
         }
+        fparams = compiled.filter_model.param_names  # the filter's model may name others
+        self._ctx_filter = {k: fparams.index(k) for k in TRACK_CONTEXT if k in fparams}
         self._tables()
         self.rows_per_barrier = [
             self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers
+        ]
+        # The ego's speed bounds: each step's bounds on a where they fold into the input box
+        # (the shipped cars), else rows after the barrier rows.
+        bounds = compiled.state_bounds
+        self._box = bounds if bounds is not None and bounds.folds_into_box else None
+        self._bounds = bounds if bounds is not None and self._box is None else None
+        self._box_out = [
+            np.zeros((1, self.model.nu)),
+            np.zeros((1, self.model.nu)),
+            np.zeros((1, 1)),
         ]
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
@@ -116,13 +128,15 @@ class RacingEnv(gym.Env):
             compiled.ego_plan.barriers,
             self.rows_per_barrier,
             compiled.gamma_groups,
+            bound_rows=self._bounds.n_rows if self._bounds else 0,
         )
-        # Every barrier row of the ego in one compiled call (walls, and opponents in slots).
+        # Every row of the ego in one compiled call (walls, opponents in slots, state bounds).
         rows = build_rows_function(
             compiled.ego_plan.barriers,
             compiled.filter_model,
             compiled.opponent_model,
             self.max_opp,
+            bounds=self._bounds,
         )
         self._rows_fn = NativeFunction(rows)
         self.filter.attach_stage(rows)  # the SQP iterations as compiled calls of these rows
@@ -146,6 +160,7 @@ class RacingEnv(gym.Env):
             v_max_mps=ego.nominal.v_max_mps,
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
+        exact = exact and (self._bounds is None or self._bounds.affine_in_u)
         self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
         self.race: RaceState | None = None
         self.last_filter: FilterResult | None = None
@@ -201,9 +216,7 @@ class RacingEnv(gym.Env):
         opp = spec.agents.opponents
         for i in range(1, n):
             theta[i] = self.opp_model.params({k: sample(v, rng) for k, v in opp.params.items()})
-        theta_filter = theta[0].copy()
-        for k, v in self.compiled.ego_plan.filter_params.items():
-            theta_filter[self.model.param_names.index(k)] = v
+        theta_filter = self.compiled.ego_plan.filter_theta(self.model, theta[0])
         bounds = [self.model.bounds(t) for t in theta]
         x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
         scale = np.array([sample(opp.behaviour.speed_scale, rng) for _ in range(n - 1)])
@@ -250,6 +263,8 @@ class RacingEnv(gym.Env):
         for b, r in zip(self.compiled.ego_plan.barriers, self.rows_per_barrier, strict=True):
             self._active[start : start + (n - 1 if b.pairwise else 1)] = True
             start += r
+        if self._bounds is not None:  # rows of an infinite bound stay off
+            self._active[start:] = self._bounds.finite(theta_filter)
         if self.filter.stage is not None:
             self.filter.stage.bind(
                 self._views["x0"],
@@ -385,6 +400,7 @@ class RacingEnv(gym.Env):
         }
         for name, col in self._ctx_model.items():
             race.theta[:, col] = values[name]
+        for name, col in self._ctx_filter.items():
             race.theta_filter[col] = values[name][0]
         for b in self.compiled.ego_plan.barriers:
             for name in TRACK_CONTEXT:
@@ -450,10 +466,15 @@ class RacingEnv(gym.Env):
         n_opp = race.n - 1  # the opponents' rows see this step's states and track context
         self._opp_x[:n_opp] = race.x[1:]
         self._opp_theta[:n_opp] = race.theta[1:]
+        box = None
+        if self._box is not None:  # this step's input bounds from the state bounds
+            out = self._box_out
+            self._box.native_box.batch(self._views["x0"], race.theta_filter, out=out)
+            box = (out[0][0], out[1][0], out[2][0, 0] > 0.5)
         # The wall and opponent barriers are not affine in (a, beta): near h = 0 one
         # linearisation can miss, so the rows are refined at the solution (SQP).
         return self.filter.solve_sqp(
-            u_nom, self._barrier_rows, gamma, self._sqp_iterations, fallback=fallback
+            u_nom, self._barrier_rows, gamma, self._sqp_iterations, fallback=fallback, box=box
         )
 
     def _barrier_rows(self, u_lin: np.ndarray):
