@@ -482,6 +482,51 @@ def test_ctrl_c_of_eval_keeps_old_results_marked_and_holds_out_meanwhile(tmp_pat
     assert refused.exit_code == 2 and "is marked incomplete" in refused.output, refused.output
 
 
+def _workers_of(pid: int) -> list[int]:
+    """Live multiprocessing workers (spawn_main) whose parent is `pid`."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z" and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc")
+def test_ctrl_c_of_a_parallel_eval_stops_its_workers_at_once(tmp_path):
+    """SIGINT to the command alone (not its process group): the workers are ended, not waited
+    for until they finish their chunks."""
+    out = tmp_path / "out"
+    proc = cli_process(*EVAL, "--episodes", "100000", "--workers", "2", "--out", out)
+    try:
+        wait_for(lambda: len(_workers_of(proc.pid)) == 2, 180, proc)
+        wait_for(lambda: (out / outputs.INCOMPLETE).exists(), 180, proc)
+        workers = _workers_of(proc.pid)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "interrupted: no results were written" in stderr and "Traceback" not in stderr
+    deadline = time.monotonic() + 10
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers)
+    assert not out.exists()  # it was new: nothing of this run is left
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 def test_ctrl_c_of_train_prints_the_checkpoint_and_the_resume_command(tmp_path):
     runs = tmp_path / "runs"

@@ -43,7 +43,7 @@ from typing import Any
 
 from rich.progress import Progress
 
-from asrl_cli.child_process import die_with_parent
+from asrl_cli.child_process import die_with_parent, stop_pool
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.runner import (
     EpisodeRecord,
@@ -609,13 +609,4 @@ def _run_ray(
 def _stop(pool: ProcessPoolExecutor) -> None:
     """Cancel the queued cells and end the running ones at once (their directories are
     written aside, so an unfinished cell leaves nothing that counts as complete)."""
-    if hasattr(pool, "terminate_workers"):  # Python >= 3.14
-        pool.terminate_workers()
-        return
-    # Before 3.14 there is no public way; shutdown() forgets the processes, so take them first.
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        process.terminate()
-    for process in processes:
-        process.join(timeout=5)
+    stop_pool(pool)

@@ -13,7 +13,7 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
-from asrl_cli.child_process import die_with_parent
+from asrl_cli.child_process import init_pool_worker, stop_pool
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.runner import EpisodeRecord, run_episodes
 
@@ -72,12 +72,13 @@ def run_parallel(
     if Backend(backend) is Backend.ray:
         return _run_ray(job, chunks, workers, on_done)
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding torch/casadi
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=len(chunks),
         mp_context=ctx,
-        initializer=die_with_parent,  # a killed eval leaves no worker behind
+        initializer=init_pool_worker,  # a killed eval leaves no worker behind
         initargs=(os.getpid(),),
-    ) as pool:
+    )
+    try:
         futures = [pool.submit(_run_chunk, job, part, first) for part, first in chunks]
         records: list[EpisodeRecord] = []
         for future in futures:
@@ -85,6 +86,10 @@ def run_parallel(
             records.extend(part)
             if on_done is not None:
                 on_done(len(part))
+    except BaseException:  # Ctrl-C above all: end the workers now, not after their chunks
+        stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
     return records
 
 
