@@ -280,7 +280,7 @@ def check_file(path: str | Path, need_bytes: int = 0, label: str = "--out") -> N
         raise OutputError(f"{label} {path} is a directory: give a file name")
     if not path.name or path.name in (".", ".."):
         raise OutputError(f"{label} {path}: give a file name")
-    _check_route(path, label)
+    _check_route(path.parent, label)  # the file itself may exist: it is replaced whole
     _check_space(path, label, need_bytes)
 
 
@@ -511,7 +511,7 @@ def claim_file(
         raise OutputError(f"{label} {path} is a directory: give a file name")
     if not path.name or path.name in (".", ".."):
         raise OutputError(f"{label} {path}: give a file name")
-    _check_route(path, label)
+    _check_route(path.parent, label)  # the file itself may exist: it is replaced whole
     _check_space(path, label, need_bytes)
     if not path.parent.is_dir():
         _make_dir(path.parent, label)

@@ -153,6 +153,19 @@ def test_an_output_under_a_regular_file_is_refused_first(command, tmp_path, run_
     assert f"{a_file} is a file, not a directory, so nothing can be created" in result.output
 
 
+@pytest.mark.parametrize("command", ["render", "plot", "track show", "docs"])
+def test_a_file_output_that_exists_is_replaced_whole(command, tmp_path, run_dir):
+    target = tmp_path / ("out.gif" if command == "render" else "out.png")
+    if command == "docs":
+        target = tmp_path / "dsl.md"
+    target.write_bytes(b"old")
+    args = _commands(tmp_path, run_dir, tmp_path / "unused", target)[command]
+    result = run(*args)
+    assert result.exit_code == 0, result.output
+    assert target.read_bytes() != b"old" and target.stat().st_size > 100
+    assert leftovers(tmp_path) == []
+
+
 def test_ship_into_a_file_named_like_the_policies_directory_is_refused(
     tmp_path, run_dir, monkeypatch, no_compile
 ):
