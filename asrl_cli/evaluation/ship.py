@@ -86,6 +86,56 @@ def evaluate_policy_and_baselines(
     return out
 
 
+def evaluation_table(results: dict) -> list[str]:
+    """The card's table: one row per controller, the KEYS its summaries have."""
+    keys = [k for k in KEYS if any(k in r for r in results.values())]
+    table = ["| controller | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for label, r in results.items():
+        table.append(f"| {label} | " + " | ".join(f"{r[k]:.3f}" for k in keys) + " |")
+    return table
+
+
+def reevaluate_card(policy: Path) -> Path:
+    """Rerun a shipped policy's card evaluation with this code and rewrite its numbers: the
+    table, the "evaluated with" line and `<name>_eval.json`. The scenario, episodes and seed are
+    the card's Reproduce line's, the fixed gammas its table's; the training lines are kept (a
+    card whose numbers no longer reproduce is refreshed, not retrained)."""
+    import re
+
+    card_path, results_path = (
+        policy.with_suffix(".md"),
+        policy.with_name(f"{policy.stem}_eval.json"),
+    )
+    card = card_path.read_text()
+    match = re.search(
+        r"Reproduce: `asrl eval --policy \S+ --scenario (\S+) --episodes (\d+) --seed (\d+)`",
+        card,
+    )
+    if match is None:
+        raise ValueError(f"{card_path} has no Reproduce line")
+    scenario, episodes, seed = match.group(1), int(match.group(2)), int(match.group(3))
+    old = json.loads(results_path.read_text())
+    gammas = [float(k.split("=")[1]) for k in old if k.startswith("S-CBF gamma=")]
+    label = next(iter(old.values()))["controller"]
+    results = evaluate_policy_and_baselines(policy, scenario, gammas, episodes, seed, label=label)
+    lines = card.splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("| controller |"))
+    last = first
+    while last + 1 < len(lines) and lines[last + 1].startswith("|"):
+        last += 1
+    lines[first : last + 1] = evaluation_table(results)
+    evaluated = f"- evaluated with {describe(provenance())}"
+    at = next((i for i, line in enumerate(lines) if line.startswith("- evaluated with")), None)
+    if at is None:  # cards shipped before provenance: after the training lines
+        at = next(i for i, line in enumerate(lines) if line.startswith("## Evaluation")) - 1
+        lines.insert(at, evaluated)
+    else:
+        lines[at] = evaluated
+    outputs.write_text(results_path, json.dumps(results, indent=2) + "\n")
+    outputs.write_text(card_path, "\n".join(lines) + "\n")
+    return card_path
+
+
 def ship(
     run: Path,
     name: str,
@@ -113,10 +163,7 @@ def ship(
     rows = [r for r in (run / "progress.csv").read_text().strip().splitlines()]
     header, last = rows[0].split(","), rows[-1].split(",")
     final = dict(zip(header, last, strict=True))
-    keys = [k for k in KEYS if any(k in r for r in results.values())]
-    table = ["| controller | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
-    for label, r in results.items():
-        table.append(f"| {label} | " + " | ".join(f"{r[k]:.3f}" for k in keys) + " |")
+    table = evaluation_table(results)
     steps, wall_min = int(float(final["steps"])), float(final["wall_s"]) / 60
     pid = f"({config['pid_kp']}, {config['pid_ki']}, {config['pid_kd']})"
     rollout = (
