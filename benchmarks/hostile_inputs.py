@@ -37,9 +37,8 @@ def outcome(run) -> str:
         return f"killed at the wall limit ({run.wall_s:.0f} s)"
     lines = [line for line in run.out.splitlines() if line.strip()]
     if "Traceback" in run.out:
-        last = next(
-            (line for line in reversed(lines) if re.match(r"\w+(Error|Exception)", line)), ""
-        )
+        errors = [line for line in lines if re.match(r"[\w.]+(Error|Exception)\b", line)]
+        last = errors[-1] if errors else lines[-1]
         return f"traceback: {last[:90]}"
     first = next((line for line in lines if re.search(r":\d+:\d+: ", line)), None)
     if first is None:
