@@ -148,8 +148,12 @@ def test_unusable_track_is_refused_with_its_line(tmp_path):
     scenario.write_text(f"asrl: 1\nextends: {base}\nname: s\nworld: {{track: bad.yaml}}\n")
     result = CliRunner().invoke(app, ["validate", str(scenario)])
     assert result.exit_code == 2
-    assert f"{scenario.name}:4:" in result.output and "world.track" in result.output
+    # The track file is blamed first; the scenario line that names it follows.
+    assert result.output.startswith(f"{bad}: a closed track needs at least 4")
+    assert f"world.track at {scenario}:4:" in result.output
     assert "Traceback" not in result.output
+    result = CliRunner().invoke(app, ["validate", "racing_2opp", "--set", f"world.track={bad}"])
+    assert result.exit_code == 2 and result.output.startswith(f"{bad}: ")
 
 
 def test_track_and_render_commands(tmp_path):

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from asrl_cli.worlds.raceline import (
-    RacelineError,
     bending_energy,
     min_curvature_raceline,
     velocity_profile,
@@ -498,8 +497,10 @@ def test_raceline_on_general_track(general: Track) -> None:
     assert np.all(line.v <= np.sqrt(5.0 / np.maximum(np.abs(line.curvature), 1e-9)) + 1e-6)
     assert np.all(line.a <= 3.0 + 1e-6) and np.all(line.a >= -5.0 - 1e-6)
     assert 15.0 < line.lap_time < 40.0
-    with pytest.raises(RacelineError, match="leaves no room"):
-        min_curvature_raceline(general, 1.2)
+    squeezed = min_curvature_raceline(general, 1.2)  # wider than the half-width: the middle
+    assert squeezed.info["status"] == "centerline" and squeezed.info["squeezed_m"] > 0
+    wl, wr = general.widths(squeezed.s_track)
+    assert np.max(np.abs(squeezed.ey - 0.5 * (wl - wr))) < 0.01
 
 
 def test_velocity_profile_limits_and_seam() -> None:

@@ -58,7 +58,8 @@ def test_import_track_round_trip(tmp_path: Path) -> None:
     summary = import_track(csv, tmp_path / "out" / "circle.yaml")
     assert summary["yaml"] == str(tmp_path / "out" / "circle.yaml")
     assert summary["name"] == "circle"
-    assert summary["points"] == 120
+    assert summary["points_read"] == 120
+    assert summary["fit_max_deviation_m"] < 1e-3  # noise-free: the fit keeps the points
     assert summary["length_m"] == pytest.approx(2 * np.pi * 10.0, rel=1e-3)
     assert summary["width_min_m"] == pytest.approx(2.0)
     assert summary["width_max_m"] == pytest.approx(2.0)

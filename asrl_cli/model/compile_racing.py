@@ -13,6 +13,7 @@ from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
 from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
+from asrl_cli.scenario.errors import Problem
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
 
 CAR_STATES = {"p": 2, "psi": 1, "v": 1}
@@ -52,12 +53,13 @@ class CompiledRacing:
 
 @lru_cache(maxsize=8)
 def load_track(path: str, margin_m: float, v_max: float, a_lat: float):
-    """Track and its minimum-curvature raceline, computed once per process and setting."""
-    from asrl_cli.worlds.raceline import min_curvature_raceline
+    """Track and its raceline (the track file's own, else the minimum-curvature one), built
+    once per process and setting."""
+    from asrl_cli.worlds.raceline import raceline_for
     from asrl_cli.worlds.track import Track
 
     track = Track.from_file(path)
-    raceline = min_curvature_raceline(track, margin_m, v_max=v_max, a_lat_max=a_lat)
+    raceline = raceline_for(track, margin_m, v_max=v_max, a_lat_max=a_lat)
     return track, raceline
 
 
@@ -91,7 +93,11 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
                 world.raceline_a_lat_mps2,
             )
         except (TrackError, ValueError) as exc:
-            ctx.error(("world", "track"), str(exc))
+            # The track file is at fault, not the scenario line naming it: the message starts
+            # with the track file (and its line:col where it has one).
+            named = ctx.marks.value(("world", "track")) if ctx.marks is not None else None
+            where = f" at {named}" if named is not None else ""
+            ctx.problems.append(Problem(None, "", f"{exc} (the track named by world.track{where})"))
     ego = model_for(agents.ego.dynamics, "ego")
     opponent = model_for(agents.opponents.dynamics, "opponents")
     ego_filter = model_for(agents.ego.dynamics, "ego", world.control_period_s)

@@ -9,6 +9,7 @@ offsets ``ey`` are positive to the left of the driving direction.
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +28,27 @@ FloatArray = NDArray[np.float64]
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 
 
+# Tracks up to this total width (F1TENTH: 2.2 m) use the default sampling; wider ones scale it.
+REFERENCE_WIDTH_M = 2.5
+
+
 class TrackError(ValueError):
     """A track file or polyline that cannot describe a drivable closed track."""
+
+
+@dataclass(frozen=True)
+class GivenRaceline:
+    """A raceline that comes with a track file: its points in driving order and, if the file
+    has them, its speeds (None: the racing layer times it with its velocity profile)."""
+
+    xy: FloatArray
+    v: FloatArray | None
+    source: str
+
+    def reversed(self) -> GivenRaceline:
+        """The same path driven the other way (speeds dropped: braking becomes accelerating)."""
+        idx = (-np.arange(len(self.xy))) % len(self.xy)
+        return GivenRaceline(self.xy[idx], None, self.source)
 
 
 def _interval_lengths(cs: CubicSpline, knots: FloatArray) -> FloatArray:
@@ -246,10 +266,11 @@ class Track:
         *,
         name: str = "track",
         source: str | None = None,
-        node_spacing_m: float = 0.2,
-        table_spacing_m: float = 0.05,
-        search_spacing_m: float = 0.2,
+        node_spacing_m: float | None = None,
+        table_spacing_m: float | None = None,
+        search_spacing_m: float | None = None,
         meta: dict[str, Any] | None = None,
+        raceline: GivenRaceline | None = None,
     ):
         """Build and validate a track from a closed polyline.
 
@@ -259,10 +280,14 @@ class Track:
         :param w_right: (n,) or scalar distance to the right boundary, m.
         :param name: track name.
         :param source: where the track came from (file path); prefixes error messages.
-        :param node_spacing_m: knot spacing of the centerline spline.
-        :param table_spacing_m: spacing of the dense samples that make the boundary geometry.
-        :param search_spacing_m: spacing of the nearest-point search table.
+        :param node_spacing_m: knot spacing of the centerline spline (default 0.2 m, times
+            :attr:`size_factor` on tracks wider than 2.5 m).
+        :param table_spacing_m: spacing of the dense samples that make the boundary geometry
+            (default 0.05 m, scaled the same way).
+        :param search_spacing_m: spacing of the nearest-point search table (default 0.2 m,
+            scaled the same way).
         :param meta: free-form information (e.g. the closure report of authored tracks).
+        :param raceline: a raceline given with the track (its file's ``raceline:`` key).
         :raises TrackError: if the polyline cannot be a valid closed track.
         """
         self.name = name
@@ -288,6 +313,12 @@ class Track:
             raise TrackError(
                 f"{self._where}: a closed track needs at least 4 distinct points, got {len(pts)}"
             )
+        self.raceline = raceline
+        # Sampling scales with the width: a 12 m wide full-scale circuit needs no 5 cm tables.
+        self.size_factor = max(1.0, float(np.min(wl + wr)) / REFERENCE_WIDTH_M)
+        node_spacing_m = node_spacing_m or 0.2 * self.size_factor
+        table_spacing_m = table_spacing_m or 0.05 * self.size_factor
+        search_spacing_m = search_spacing_m or 0.2 * self.size_factor
         self._spline = ClosedSpline(pts, spacing_m=node_spacing_m)
         # Widths as periodic linear interpolants, wrapped once here: np.interp(period=...)
         # sorts its table on every call.
@@ -359,6 +390,7 @@ class Track:
             table_spacing_m=self._dt,
             search_spacing_m=self._search_ds,
             meta={**self.meta, "reversed": not self.meta.get("reversed", False)},
+            raceline=self.raceline.reversed() if self.raceline is not None else None,
         )
 
     def _validate(self) -> None:
@@ -372,7 +404,9 @@ class Track:
             raise TrackError(
                 f"{w}: radius of curvature {1.0 / abs(kappa[i]):.3g} m at s={self.table_s[i]:.2f} m"
                 f" is smaller than the {side} (inner) width {inner[i]:.3g} m: the {side}"
-                " boundary folds over itself"
+                " boundary folds over itself; give the corner a larger radius or the track a"
+                " narrower width there (`asrl track import` smooths a measured centerline and"
+                " narrows such corners)"
             )
         center = LinearRing(self.table_xy)
         for label, ring in (
@@ -578,4 +612,4 @@ class Track:
         )
 
 
-__all__ = ["ClosedSpline", "Track", "TrackError", "drop_duplicate_points"]
+__all__ = ["ClosedSpline", "GivenRaceline", "Track", "TrackError", "drop_duplicate_points"]

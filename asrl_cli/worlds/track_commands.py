@@ -4,10 +4,11 @@ Each function returns its result (a path or a summary dict) and prints nothing; 
 it. Bad track files raise the track layer's :class:`~asrl_cli.worlds.track.TrackError` (a
 ``ValueError``) with the file named; nothing here catches it.
 
-Track files carry no raceline. A raceline file may sit beside a track, named after it as in the
-common ``<name>_centerline.csv`` / ``<name>_raceline.csv`` pairs (``tracks/oval.yaml`` ->
-``tracks/oval_raceline.csv``); :func:`show_track` uses it when present and otherwise computes the
-minimum-curvature raceline.
+A track file may carry its raceline (the ``raceline:`` key, written by ``track import
+--raceline``); else a raceline file may sit beside it, named after it as in the common
+``<name>_centerline.csv`` / ``<name>_raceline.csv`` pairs (``tracks/oval.yaml`` ->
+``tracks/oval_raceline.csv``). :func:`show_track` uses either when present and otherwise computes
+the minimum-curvature raceline.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from asrl_cli.worlds.collision import CAR_WIDTH_M
-from asrl_cli.worlds.raceline import Raceline, min_curvature_raceline
+from asrl_cli.worlds.raceline import Raceline, given_raceline, min_curvature_raceline
 from asrl_cli.worlds.track import Track
 from asrl_cli.worlds.track_io import (
     import_centerline,
@@ -52,6 +53,7 @@ def summarize_track(track: Track) -> dict[str, Any]:
     """
     info = track.summary()
     width_min, width_max = info.pop("width_total_m")
+    fit = info.pop("fit", None) or {}
     return {
         "name": info.pop("name"),
         "length_m": float(info.pop("length_m")),
@@ -61,7 +63,9 @@ def summarize_track(track: Track) -> dict[str, Any]:
         "direction": info.pop("direction"),
         "points": int(len(track.spline.input_s)),
         "source": track.source,
+        "raceline": track.raceline.source if track.raceline is not None else None,
         **info,
+        **{f"fit_{key}": value for key, value in fit.items()},
     }
 
 
@@ -73,38 +77,63 @@ def show_track(
     :param track_path: ``.yaml`` track or centerline ``.csv``.
     :param out_png: output PNG (parent directories are created).
     :param raceline_margin_m: compute the minimum-curvature raceline with this clearance from
-        the boundaries. None: use the track's raceline file if it has one (see
-        :func:`raceline_sidecar`), else compute with :data:`DEFAULT_RACELINE_MARGIN_M`.
+        the boundaries. None: the track's own raceline (its ``raceline:`` key, else a raceline
+        file beside it, see :func:`raceline_sidecar`), else one computed with
+        :data:`DEFAULT_RACELINE_MARGIN_M`. A computed raceline that fell back to the
+        centerline is drawn too (with a warning, and said so in the title).
     :return: the PNG path.
     :raises TrackError: invalid track or raceline file.
-    :raises RacelineError: the margin leaves no room or the QP fails.
     """
     track = Track.from_file(track_path)
     sidecar = raceline_sidecar(track_path)
     raceline: Raceline
-    if raceline_margin_m is None and sidecar.is_file():
+    if raceline_margin_m is None and track.raceline is not None:
+        raceline = given_raceline(track)
+    elif raceline_margin_m is None and sidecar.is_file():
         raceline = import_raceline(sidecar)
     else:
         margin = DEFAULT_RACELINE_MARGIN_M if raceline_margin_m is None else raceline_margin_m
         raceline = min_curvature_raceline(track, margin)
-    return plot_track(track, out_png, raceline)
+    title = None
+    if raceline.info.get("status") == "centerline":
+        title = f"{track.name}: {track.length:.1f} m (raceline: the centerline, the QP failed)"
+    return plot_track(track, out_png, raceline, title=title)
 
 
 def import_track(
-    csv_path: str | Path, out_yaml: str | Path, *, reverse: bool = False
+    csv_path: str | Path,
+    out_yaml: str | Path,
+    *,
+    reverse: bool = False,
+    scale: float = 1.0,
+    units: str = "m",
+    noise_m: float | None = None,
+    tolerance_m: float | None = None,
+    narrow: bool = True,
+    raceline: str | Path | None = None,
 ) -> dict[str, Any]:
     """Import a ``x_m, y_m, w_tr_right_m, w_tr_left_m`` centerline CSV as a YAML track.
 
-    The track is built (and so validated: closed, no fold-overs or overlaps) before anything is
-    written.
+    The points are fitted by a smoothing spline and the track is built (and so validated:
+    closed, no fold-overs or overlaps) before anything is written. Keyword arguments are those
+    of :func:`~asrl_cli.worlds.track_io.import_centerline`.
 
     :param csv_path: centerline CSV.
     :param out_yaml: output track file (``points`` form; parent directories are created).
-    :param reverse: drive the track in the opposite direction.
-    :return: :func:`summarize_track` of the imported track plus ``yaml`` (the path written).
+    :return: :func:`summarize_track` of the imported track (with the fit's figures as
+        ``fit_*``) plus ``yaml`` (the path written).
     :raises TrackError: malformed file or invalid geometry, with the file named.
     """
-    track = import_centerline(csv_path, reverse=reverse)
+    track = import_centerline(
+        csv_path,
+        reverse=reverse,
+        scale=scale,
+        units=units,
+        noise_m=noise_m,
+        tolerance_m=tolerance_m,
+        narrow=narrow,
+        raceline=raceline,
+    )
     out = Path(out_yaml)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_track_yaml(track, out)
@@ -126,11 +155,11 @@ def compute_raceline(
     :param limits: keyword arguments of :func:`~asrl_cli.worlds.raceline.min_curvature_raceline`
         (``a_lat_max``, ``a_long_accel_max``, ``a_long_brake_max``, ``v_max``, ``spacing_m``,
         ``iterations``, ``out_spacing_m``).
-    :return: ``track``, ``margin_m``, ``length_m``, ``lap_time_s``, ``v_min_mps``,
+    :return: ``track``, ``status`` (``solved``; ``iterate`` or ``centerline`` if the QP did
+        not converge), ``margin_m``, ``length_m``, ``lap_time_s``, ``v_min_mps``,
         ``v_max_mps``, ``solve_time_s``, ``iterations``, ``nodes``, ``points``, ``csv`` (path
         or None).
     :raises TrackError: invalid track file.
-    :raises RacelineError: the margin leaves no room or the QP fails.
     """
     track = Track.from_file(track_path)
     raceline = min_curvature_raceline(track, margin_m, **limits)
@@ -141,6 +170,7 @@ def compute_raceline(
         written = str(write_raceline_csv(raceline, out))
     return {
         "track": track.name,
+        "status": raceline.info["status"],
         "margin_m": float(margin_m),
         "length_m": float(raceline.length),
         "lap_time_s": float(raceline.lap_time),

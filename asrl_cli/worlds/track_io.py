@@ -19,6 +19,10 @@ YAML format (``asrl_track: 1``), all lengths in metres, angles in degrees::
       - straight: {length_m: 5, width_m: {left: 1.5, right: 1.0}}  # per-segment width
     # --- ... or points: control points of a periodic spline (s = 0 at the first point)
     points: [[x, y], [x, y, w_left, w_right], ...]
+    # optional, either form: the raceline to race on, used as given (else the racing layer
+    # computes the minimum-curvature raceline); without speeds it is timed by the velocity
+    # profile
+    raceline: [[x, y], ...]  or  [[x, y, v_mps], ...]  or  path/to/raceline.csv
 
 The segment chain must turn by +-360 deg in total. Its closure error is distributed smoothly:
 the heading error by scaling all curvatures (straights stay straight), then the position gap by
@@ -26,8 +30,10 @@ a shift growing linearly along the track; the sizes end up in ``Track.meta["clos
 Errors raise :class:`TrackError` as ``file:line:col: key.path: problem``.
 
 CSV importers read the ``x_m, y_m, w_tr_right_m, w_tr_left_m`` centerline format and the
-7-column ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2`` raceline format (``,`` or
-``;``, ``#`` comments, optional header, optional repeated closing point).
+racelines of the F1TENTH (7 columns ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2``)
+and TUM (``x_m, y_m``) repositories (``,`` or ``;``, ``#`` comments, optional header, optional
+repeated closing point). A measured centerline is not interpolated but fitted by a smoothing
+spline (:mod:`asrl_cli.worlds.centerline_fit`), so point noise does not become curvature.
 """
 
 from __future__ import annotations
@@ -45,8 +51,15 @@ from numpy.typing import NDArray
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
 
+from asrl_cli.worlds.centerline_fit import FOLD_LIMIT, FitFailure, fit_centerline
 from asrl_cli.worlds.raceline import Raceline
-from asrl_cli.worlds.track import FloatArray, Track, TrackError, drop_duplicate_points
+from asrl_cli.worlds.track import (
+    FloatArray,
+    GivenRaceline,
+    Track,
+    TrackError,
+    drop_duplicate_points,
+)
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +78,7 @@ _TOP_KEYS = {
     "segments",
     "points",
     "closure",
+    "raceline",
 }
 
 
@@ -386,6 +400,9 @@ def track_from_spec(
     if has_seg == has_pts:
         raise root.error("give exactly one of 'segments' or 'points'")
     kwargs: dict[str, Any] = {"name": name, "source": source, **track_kwargs}
+    raceline_node = root.get("raceline")
+    if raceline_node is not None:
+        kwargs["raceline"] = _parse_raceline(raceline_node, Path(source).parent)
     if has_pts:
         for key in ("start", "closure", "width_ramp_m"):
             if root.get(key) is not None:
@@ -457,22 +474,67 @@ def _parse_points(
     return xy, w
 
 
-def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float = 0.25) -> Path:
-    """Write a track in the YAML ``points`` form with per-point widths.
+def _parse_raceline(node: _Node, base_dir: Path) -> GivenRaceline:
+    """``raceline:``: rows ``[x, y]`` / ``[x, y, v_mps]``, or a raceline file (relative to the
+    track file)."""
+    if isinstance(node.value, str):
+        path = Path(node.value)
+        path = path if path.is_absolute() else base_dir / path
+        try:
+            xy, v = read_raceline_points(path)
+        except TrackError as exc:
+            raise node.error(str(exc)) from None
+        return GivenRaceline(xy, v, str(path))
+    rows = node.sequence(min_len=4)
+    width = len(rows[0].value) if isinstance(rows[0].value, Sequence) else 0
+    data = np.empty((len(rows), 3))
+    for i, row in enumerate(rows):
+        vals = row.sequence()
+        if len(vals) not in (2, 3) or len(vals) != width:
+            raise row.error(
+                f"must be [x, y] or [x, y, v_mps] like the first row ({width} values), got"
+                f" {len(vals)} values"
+            )
+        data[i, : len(vals)] = [v.number() for v in vals]
+        if len(vals) == 3 and not data[i, 2] > 0:
+            raise vals[2].error(f"speed must be > 0, got {vals[2].value!r}")
+    keep = drop_duplicate_points(data[:, :2])
+    if keep.sum() < 4:
+        raise node.error("a closed raceline needs at least 4 distinct points")
+    data = data[keep]
+    return GivenRaceline(data[:, :2], data[:, 2] if width == 3 else None, node.source)
+
+
+def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float | None = None) -> Path:
+    """Write a track in the YAML ``points`` form with per-point widths (and its given raceline
+    as rows, if it has one).
 
     :param track: the track.
     :param path: output file.
-    :param spacing_m: spacing of the written control points along the centerline (0.25 m keeps
-        the re-loaded boundaries within 1 mm even in 2 m-radius hairpins).
+    :param spacing_m: spacing of the written control points along the centerline (default
+        0.25 m times the track's ``size_factor``: keeps the re-loaded boundaries within 1 mm
+        even in 2 m-radius hairpins).
     :return: the path written.
     """
+    spacing_m = spacing_m or 0.25 * track.size_factor
     n = max(int(round(track.length / spacing_m)), 8)
     s = np.arange(n) * (track.length / n)
     xy = track.position(s)
     wl, wr = track.widths(s)
+    fit = track.meta.get("fit")
     lines = [
         f"# Track {track.name!r}: {track.length:.2f} m, written by asrl (points form).",
         *([f"# Source: {track.source}"] if track.source else []),
+        *(
+            [
+                f"# Smoothing fit: noise {fit['noise_m']:.3g} m, max deviation"
+                f" {fit['max_deviation_m']:.3g} m (tolerance {fit['tolerance_m']:.3g} m);"
+                f" narrowed over {fit['narrowed_length_m']:.1f} m by up to"
+                f" {fit['narrowed_max_m']:.3g} m"
+            ]
+            if fit
+            else []
+        ),
         f"asrl_track: {FORMAT_VERSION}",
         f"name: {track.name}",
         "points:  # [x_m, y_m, w_left_m, w_right_m], driving order, closed implicitly",
@@ -481,6 +543,19 @@ def save_track_yaml(track: Track, path: str | Path, *, spacing_m: float = 0.25) 
             for (x, y), a, b in zip(xy, wl, wr, strict=True)
         ),
     ]
+    given = track.raceline
+    if given is not None:
+        form = (
+            "[x_m, y_m, v_mps]" if given.v is not None else "[x_m, y_m] (timed by the racing layer)"
+        )
+        lines.append(f"raceline:  # {form}, from {given.source}")
+        if given.v is not None:
+            lines += [
+                f"  - [{x:.4f}, {y:.4f}, {v:.4f}]"
+                for (x, y), v in zip(given.xy, given.v, strict=True)
+            ]
+        else:
+            lines += [f"  - [{x:.4f}, {y:.4f}]" for x, y in given.xy]
     out = Path(path)
     out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return out
@@ -492,14 +567,18 @@ def _split(line: str) -> list[str]:
     return [t.strip() for t in (line.split(delim) if delim else line.split())]
 
 
-def read_csv_table(path: str | Path, n_cols: int) -> tuple[list[str] | None, FloatArray]:
+def read_csv_table(
+    path: str | Path, n_cols: int | Collection[int]
+) -> tuple[list[str] | None, FloatArray]:
     """Read a numeric CSV with ``,`` or ``;`` separators, ``#`` comments and optional header.
 
     :param path: the file.
-    :param n_cols: required number of columns.
-    :return: ``(header names or None, (n, n_cols) data)``.
+    :param n_cols: required number of columns, or the allowed numbers (the first data row
+        decides).
+    :return: ``(header names or None, (n, columns) data)``.
     :raises TrackError: with ``file:line`` on malformed rows.
     """
+    allowed = {n_cols} if isinstance(n_cols, int) else set(n_cols)
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8-sig")
@@ -513,7 +592,7 @@ def read_csv_table(path: str | Path, n_cols: int) -> tuple[list[str] | None, Flo
             continue
         if line.startswith("#"):
             names = _split(line.lstrip("#").strip())
-            if not rows and len(names) == n_cols and any(c.isalpha() for c in line):
+            if not rows and len(names) in allowed and any(c.isalpha() for c in line):
                 header = names
             continue
         tokens = _split(line)
@@ -524,8 +603,10 @@ def read_csv_table(path: str | Path, n_cols: int) -> tuple[list[str] | None, Flo
                 header = tokens
                 continue
             raise TrackError(f"{path}:{lineno}: not a row of numbers: {raw!r}") from None
-        if len(values) != n_cols:
-            raise TrackError(f"{path}:{lineno}: expected {n_cols} columns, got {len(values)}")
+        width = len(rows[0]) if rows else None
+        if (width is None and len(values) not in allowed) or (width and len(values) != width):
+            expected = width or " or ".join(str(k) for k in sorted(allowed))
+            raise TrackError(f"{path}:{lineno}: expected {expected} columns, got {len(values)}")
         rows.append(values)
     if not rows:
         raise TrackError(f"{path}: no data rows")
@@ -553,43 +634,122 @@ def _centerline_columns(header: list[str] | None) -> tuple[int, int, int, int]:
     return cols  # type: ignore[return-value]
 
 
+# Length units a centerline file may be written in (--units), in metres.
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "km": 1000.0, "ft": 0.3048, "in": 0.0254}
+
+
 def import_centerline(
     path: str | Path,
     *,
     reverse: bool = False,
     name: str | None = None,
+    scale: float = 1.0,
+    units: str = "m",
+    noise_m: float | None = None,
+    tolerance_m: float | None = None,
+    narrow: bool = True,
+    raceline: str | Path | None = None,
     min_spacing_m: float = 0.0,
     **track_kwargs: Any,
 ) -> Track:
     """Import a ``x_m, y_m, w_tr_right_m, w_tr_left_m`` centerline CSV as a Track.
 
     Rows are taken in file order (that is the driving direction); a repeated closing point is
-    dropped.
+    dropped. The points are fitted by a smoothing spline within a tolerance (see
+    :func:`~asrl_cli.worlds.centerline_fit.fit_centerline`); the fit's figures (noise level,
+    largest deviation, narrowing) are in ``track.meta["fit"]``.
 
     :param path: the CSV file.
-    :param reverse: drive the track in the opposite direction (rows reversed, widths swapped).
+    :param reverse: drive the track in the opposite direction (rows reversed, widths swapped;
+        a given raceline is reversed and re-timed).
     :param name: track name (default: file stem without ``_centerline``).
+    :param scale: multiply every length (positions, widths, raceline) by this, e.g. 0.1 to race
+        a full-scale circuit with F1TENTH cars. A given raceline's speeds are then dropped and
+        the racing layer re-times it.
+    :param units: unit of the file's numbers (``m``, ``cm``, ``mm``, ``km``, ``ft``, ``in``).
+    :param noise_m: noise level of the points for the fit; None estimates it.
+    :param tolerance_m: largest distance of a point from the fit (default 10 % of the
+        narrowest track width).
+    :param narrow: narrow widths that would fold their boundary back (else refuse such a file).
+    :param raceline: a raceline file to race on, F1TENTH (7 columns) or TUM (``x, y``) format.
     :param min_spacing_m: drop points closer than this to the previously kept one (thins noisy,
         very dense files).
     :param track_kwargs: extra keyword arguments for :class:`Track`.
-    :raises TrackError: on malformed files or invalid geometry.
+    :raises TrackError: on malformed files or invalid geometry, with the file named.
     """
     path = Path(path)
+    if units not in UNITS_M:
+        raise TrackError(f"unknown unit {units!r} (expected one of {sorted(UNITS_M)})")
+    if not (math.isfinite(scale) and scale > 0):
+        raise TrackError(f"scale must be a positive number, got {scale!r}")
+    factor = scale * UNITS_M[units]
     header, data = read_csv_table(path, 4)
     ix, iy, iwr, iwl = _centerline_columns(header)
-    xy, wr, wl = data[:, [ix, iy]], data[:, iwr], data[:, iwl]
+    xy, wr, wl = factor * data[:, [ix, iy]], factor * data[:, iwr], factor * data[:, iwl]
+    for side, w in (("left", wl), ("right", wr)):
+        bad = np.flatnonzero(~(w > 0))
+        if bad.size:
+            raise TrackError(
+                f"{path}: {side} width must be > 0 (row {bad[0] + 1} has {w[bad[0]]:g})"
+            )
     if min_spacing_m > 0:
         keep = _thin(xy, min_spacing_m)
         xy, wr, wl = xy[keep], wr[keep], wl[keep]
+    keep = drop_duplicate_points(xy)
+    xy, wl, wr = xy[keep], wl[keep], wr[keep]
+    if len(xy) < 8:
+        raise TrackError(
+            f"{path}: a closed centerline needs at least 8 distinct points, got {len(xy)}"
+        )
     if reverse:
         # Keep the first point as the start; left and right swap with the driving direction.
-        keep = drop_duplicate_points(xy)
-        xy, wl, wr = xy[keep], wl[keep], wr[keep]
         idx = (-np.arange(len(xy))) % len(xy)
         xy, wl, wr = xy[idx], wr[idx], wl[idx]
+    try:
+        fit = fit_centerline(xy, wl, wr, noise_m=noise_m, tolerance_m=tolerance_m, narrow=narrow)
+    except FitFailure as exc:
+        raise TrackError(f"{path}: {exc}") from None
+    given = None
+    if raceline is not None:
+        rl_xy, rl_v = read_raceline_points(raceline)
+        given = GivenRaceline(factor * rl_xy, rl_v if factor == 1.0 else None, str(raceline))
+        if reverse:
+            given = given.reversed()
     stem = name or re.sub(r"_centerline$", "", path.stem)
-    meta = {"imported_from": str(path), **({"reversed": True} if reverse else {})}
-    return _build(xy, wl, wr, source=str(path), name=stem, meta=meta, **track_kwargs)
+    meta = {
+        "imported_from": str(path),
+        "points_read": int(len(xy)),
+        **({"reversed": True} if reverse else {}),
+        **({"scale": factor} if factor != 1.0 else {}),
+        "fit": fit.report(),
+    }
+    if fit.narrowed_length_m > 0:
+        log.warning(
+            "%s: the widths fold their boundary back at sharp corners; narrowed over %.1f m of"
+            " track by up to %.3g m (to %g of the room there)",
+            path,
+            fit.narrowed_length_m,
+            fit.narrowed_max_m,
+            FOLD_LIMIT,
+        )
+    if fit.capped:
+        log.warning(
+            "%s: the noise level %.3g m asks for more smoothing than the tolerance %.3g m"
+            " allows; smoothed as far as the tolerance",
+            path,
+            fit.noise_m,
+            fit.tolerance_m,
+        )
+    return _build(
+        fit.xy,
+        fit.w_left,
+        fit.w_right,
+        source=str(path),
+        name=stem,
+        meta=meta,
+        raceline=given,
+        **track_kwargs,
+    )
 
 
 def _thin(xy: FloatArray, min_spacing: float) -> NDArray[np.bool_]:
@@ -654,6 +814,27 @@ def detect_heading_convention(xy: FloatArray, psi: FloatArray) -> str:
     return "tangent" if err_tan <= err_tum else "tum"
 
 
+def read_raceline_points(path: str | Path) -> tuple[FloatArray, FloatArray | None]:
+    """Points and speeds of a raceline file: the 7-column F1TENTH/TUM optimiser format
+    (``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2``), ``x_m, y_m`` (TUM's racelines,
+    no speeds) or ``x_m, y_m, v_mps``.
+
+    :param path: the CSV file.
+    :return: ``(xy (n, 2), v (n,) or None)``, without a repeated closing point.
+    :raises TrackError: on malformed files, with the file named.
+    """
+    path = Path(path)
+    _, data = read_csv_table(path, (2, 3, 7))
+    xy = data[:, 1:3] if data.shape[1] == 7 else data[:, :2]
+    v = data[:, 5] if data.shape[1] == 7 else (data[:, 2] if data.shape[1] == 3 else None)
+    keep = drop_duplicate_points(xy)
+    if keep.sum() < 4:
+        raise TrackError(f"{path}: a closed raceline needs at least 4 distinct points")
+    if v is not None and not np.all(v[keep] > 0):
+        raise TrackError(f"{path}: raceline speeds must be > 0")
+    return xy[keep], (v[keep] if v is not None else None)
+
+
 def import_raceline(path: str | Path, *, spacing_m: float = 0.2) -> Raceline:
     """Import a 7-column ``s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2`` raceline CSV.
 
@@ -716,6 +897,7 @@ __all__ = [
     "import_centerline",
     "import_raceline",
     "load_track_yaml",
+    "read_raceline_points",
     "parse_segment",
     "read_csv_table",
     "save_track_yaml",
