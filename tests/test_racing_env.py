@@ -123,6 +123,12 @@ def test_racing_eval_summary_keys(tmp_path):
     for key in (
         "mean_rank",
         "win_rate",
+        "won_rate",
+        "finished_not_first_rate",
+        "crashed_car_rate",
+        "crashed_wall_rate",
+        "crashed_rate",
+        "timed_out_rate",
         "wall_collision_rate",
         "opponent_collision_rate",
         "lap_completion_rate",
@@ -232,3 +238,58 @@ def test_env_opponents_drive_without_wall_contact(track):
             *_, term, trunc, _ = env.step(np.zeros(0, np.float32))
             done = term or trunc
         assert not env.unwrapped.race.crashed[1:].any()
+
+
+OUTCOME_CASES = {
+    # overrides -> the outcome they must produce (every episode gets exactly one)
+    "timed_out": {"world.timeout_s": "1.0"},
+    "finished_not_first": {  # the line 1-2 m ahead of the leader, the ego at the back
+        "world.start.section": "[0.985, 0.99]",
+        "world.timeout_s": "4.0",
+    },
+    "won": {  # alone, the line just ahead
+        "world.start.section": "[0.985, 0.99]",
+        "agents.opponents.count": "0",
+    },
+    "crashed_car": {  # no opponent barrier, opponents parked ahead on the main straight
+        "agents.ego.safety.barriers": "[wall_left, wall_right]",
+        "agents.opponents.behaviour.speed_scale": "0.0",
+        "world.start.lateral_m": "0.0",
+        "world.start.section": "[0.0, 0.01]",
+    },
+    "crashed_wall": {  # no wall barrier, steered into the wall (below)
+        "agents.ego.safety.barriers": "[opponent]",
+        "agents.opponents.count": "0",
+    },
+}
+
+
+@pytest.mark.parametrize("expected", OUTCOME_CASES)
+def test_racing_outcomes_are_exclusive_and_sum_to_one(expected):
+    from asrl_cli.envs.racing import OUTCOMES
+    from asrl_cli.evaluation.runner import BuiltinController, run_episodes, summarize
+
+    env = asrl_cli.make("racing_2opp", **FIXED, **OUTCOME_CASES[expected])
+    inner = env.unwrapped
+    if expected == "crashed_wall":
+        inner._ego_nominal = lambda: np.array([3.0, 0.22])  # accelerate, full slip left
+    if expected == "crashed_car":
+        inner._ego_nominal = lambda: np.array([3.0, 0.0])  # accelerate straight ahead
+    records = run_episodes(env, BuiltinController(env), [0, 1, 2])
+    for rec in records:
+        flags = [rec.extras[o] for o in OUTCOMES]
+        assert sorted(flags) == [0.0] * (len(OUTCOMES) - 1) + [1.0], rec.extras
+        assert rec.extras[expected] == 1.0, rec.extras
+        assert rec.success == (expected == "won") and rec.timeout == (expected == "timed_out")
+        assert rec.collision == expected.startswith("crashed")
+        assert rec.extras["win"] >= rec.extras["won"]  # the paper's win also counts timeouts
+    summary = summarize(
+        records,
+        seed=0,
+        scenario_sha256="",
+        controller="S-CBF",
+        domain_metrics=inner.summary_metrics,
+    )
+    assert sum(summary[f"{o}_rate"] for o in OUTCOMES) == pytest.approx(1.0)
+    assert summary["crashed_rate"] == summary["crashed_car_rate"] + summary["crashed_wall_rate"]
+    assert summary["success_rate"] == summary["won_rate"]

@@ -33,6 +33,10 @@ from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, rectangles_overlap
 from asrl_cli.worlds.lidar import Lidar
 
+# How a race ends for the ego, exactly one per episode: it crossed the line first; the race
+# ended (someone crossed the line) with the ego not first; it touched a car (checked first:
+# both in one control step count as a car crash) or a wall; or time ran out.
+OUTCOMES = ("won", "finished_not_first", "crashed_car", "crashed_wall", "timed_out")
 PREVIEW_M = np.arange(1.0, 11.0)  # track preview points ahead of the ego, m (paper: 10 over 10 m)
 OPP_FEATURES = 6  # present, ds, dey, dv, sin dpsi, cos dpsi
 EGO_FEATURES = 6 + 2 * PREVIEW_M.size  # v, ey, sin/cos epsi, widths; curvature and raceline ahead
@@ -63,9 +67,11 @@ class RacingEnv(gym.Env):
     """Ego car among opponents on a track; action = [local plan (e2e)] + [gamma per group]."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    summary_metrics = {  # info["episode_metrics"] key -> summary.json key
+    summary_metrics = {  # info["episode_metrics"] key -> summary.json key (docs/experiments.md)
         "rank": "mean_rank",
         "win": "win_rate",
+        **{outcome: f"{outcome}_rate" for outcome in OUTCOMES},
+        "crashed": "crashed_rate",
         "wall_collision": "wall_collision_rate",
         "opponent_collision": "opponent_collision_rate",
         "lap_completed": "lap_completion_rate",
@@ -320,7 +326,7 @@ class RacingEnv(gym.Env):
         terminated = collided or finished
         truncated = (not terminated) and race.steps >= self.max_steps
         reward = self._reward(s_before, terminated or truncated)
-        info = self._info(results, gamma, collided, terminated or truncated)
+        info = self._info(results, gamma, collided, terminated or truncated, finished)
         return self._observe(), float(reward), terminated, truncated, info
 
     @property
@@ -556,16 +562,33 @@ class RacingEnv(gym.Env):
     def _ego_crashed(self) -> bool:
         return self.race.wall_collision or self.race.opponent_collision
 
-    def _info(self, results: list[FilterResult], gamma, collided: bool, done: bool) -> dict:
+    def _outcome(self, finished: bool) -> str:
+        """The episode's outcome (one of OUTCOMES), once it is over."""
+        race = self.race
+        if race.opponent_collision:
+            return "crashed_car"
+        if race.wall_collision:
+            return "crashed_wall"
+        if finished:
+            return "won" if self._rank() == 1 else "finished_not_first"
+        return "timed_out"
+
+    def _info(
+        self, results: list[FilterResult], gamma, collided: bool, done: bool, finished: bool
+    ) -> dict:
         race, last = self.race, results[-1]
         h_active = last.h[last.active] if last.active.any() else np.array([np.inf])
         ranks = race.rank_history
+        outcome = self._outcome(finished) if done else None
         info = {
             "cost": float(collided),
             "collision": collided,
             "wall_collision": race.wall_collision,
             "opponent_collision": race.opponent_collision,
-            "success": bool(done and self._rank() == 1 and not collided),
+            # success: won the race (crossed the line first); win (the paper's): first at the
+            # end, also when time runs out
+            "success": outcome == "won",
+            "outcome": outcome,
             "rank": self._rank(),
             "h": last.h.copy(),
             "h_min": float(h_active.min()),
@@ -586,7 +609,9 @@ class RacingEnv(gym.Env):
             overtakes = int(sum(max(a - b, 0) for a, b in zip(ranks[:-1], ranks[1:], strict=True)))
             info["episode_metrics"] = {
                 "rank": float(self._rank()),
-                "win": float(info["success"]),
+                "win": float(self._rank() == 1 and not collided),
+                **{o: float(outcome == o) for o in OUTCOMES},
+                "crashed": float(outcome in ("crashed_car", "crashed_wall")),
                 "wall_collision": float(race.wall_collision),
                 "opponent_collision": float(race.opponent_collision),
                 "lap_completed": float(self._progress()[0] >= self.track.length),
