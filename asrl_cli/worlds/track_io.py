@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from numpy.typing import NDArray
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
@@ -62,6 +63,7 @@ from asrl_cli.worlds.track import (
 )
 
 log = logging.getLogger(__name__)
+_FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml where it is built
 
 FORMAT_VERSION = 1
 SAMPLE_M = 0.05  # spacing of the polyline generated from segments (the spline resamples it)
@@ -351,11 +353,15 @@ def segments_to_polyline(
 
 
 # ---------------------------------------------------------------------------- YAML tracks
-def _read_yaml(path: Path) -> Any:
+def _read_text(path: Path) -> str:
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as exc:
         raise TrackError(f"{path}: cannot read track file: {exc.strerror}") from exc
+
+
+def _positioned(path: Path, text: str) -> Any:
+    """The document with line/column marks (ruamel round trip: slow on long point lists)."""
     try:
         return YAML(typ="rt").load(text)
     except YAMLError as exc:
@@ -365,12 +371,25 @@ def _read_yaml(path: Path) -> Any:
 def load_track_yaml(path: str | Path, **track_kwargs: Any) -> Track:
     """Load an authored ``asrl_track: 1`` YAML track.
 
+    The document is parsed by libyaml first (a 5 km track has ~7000 points, which the
+    position-keeping parser takes ~10 s over); only if that reports a problem is it parsed
+    again with positions, so the error names its line and column.
+
     :param path: the YAML file.
     :param track_kwargs: extra keyword arguments for :class:`Track` (e.g. ``node_spacing_m``).
     :raises TrackError: with ``file:line:col: key.path: problem`` on invalid content.
     """
     path = Path(path)
-    return track_from_spec(_read_yaml(path), source=str(path), name=path.stem, **track_kwargs)
+    text = _read_text(path)
+    build = lambda spec: track_from_spec(  # noqa: E731
+        spec, source=str(path), name=path.stem, **track_kwargs
+    )
+    try:
+        return build(yaml.load(text, Loader=_FAST_LOADER))
+    except (yaml.YAMLError, TrackError):
+        # Raises the problem again, with its position; or builds the track where the YAML 1.1
+        # reading of libyaml differs from ruamel's YAML 1.2 (which is the format: `1e3`).
+        return build(_positioned(path, text))
 
 
 def track_from_spec(
