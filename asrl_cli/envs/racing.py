@@ -377,13 +377,37 @@ class RacingEnv(gym.Env):
         return res, self._collisions()
 
     def _write_context(self) -> None:
-        """Track context of every car into the model params (and the ego's barrier params)."""
+        """Track context of every car into the model params (and the ego's barrier params).
+
+        Heading and widths are those of the table knot at or before the car's s, ``track_s``
+        is that knot's arc length (unwrapped like the car's own s), and ``track_curvature`` is
+        the mean curvature from the knot to where the car's s will be after one control step
+        at its present rate: the centerline's heading change over that stretch divided by its
+        length.
+        ``track_heading + track_curvature * (s - track_s)`` is then the heading at the car now
+        and (up to the car's change of speed within the step) after the step, on arcs and
+        clothoids and across their joins alike, which is what the one-step prediction of the
+        wall barriers needs."""
         race = self.race
         s = self._track_s()
         i = self._idx(s)
+        past_knot = s - np.floor(s / self._ds) * self._ds  # in [0, ds)
+        own_s = race.x[:, self._s] if self._s is not None else s
+        # Where the car's s will be after the step: s' as in the Frenet car model, at the
+        # knot's heading and curvature (it differs from v by 1 / (1 - ey kappa) in corners).
+        ey = race.x[:, self._ey] if self._ey is not None else 0.0
+        rate = race.x[:, self._v] * np.cos(race.x[:, self._psi] - self._t_heading[i])
+        rate /= np.maximum(1.0 - ey * self._t_curv[i], 0.1)
+        reach = past_knot + np.maximum(rate, 0.0) * self.world.control_period_s
+        turn = np.angle(
+            np.exp(1j * (self.track.heading(s - past_knot + reach) - self._t_heading[i]))
+        )
         values = {
             "track_heading": self._t_heading[i],
-            "track_curvature": self._t_curv[i],
+            "track_curvature": np.where(
+                reach > 1e-9, turn / np.maximum(reach, 1e-9), self._t_curv[i]
+            ),
+            "track_s": own_s - past_knot,
             "width_left": self._t_wl[i],
             "width_right": self._t_wr[i],
         }

@@ -18,7 +18,13 @@ from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
 
 CAR_STATES = {"p": 2, "psi": 1, "v": 1}
 CAR_INPUTS = {"a": 1, "beta": 1}
-TRACK_CONTEXT = ("track_heading", "track_curvature", "width_left", "width_right")
+TRACK_CONTEXT = (
+    "track_heading",
+    "track_curvature",
+    "track_s",
+    "width_left",
+    "width_right",
+)
 
 
 @dataclass(eq=False)

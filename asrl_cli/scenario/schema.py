@@ -176,7 +176,10 @@ class RacingWorld(Strict):
 
     Each control step the world writes the track context of every car into any model or
     barrier parameter with these names: `track_heading` and `track_curvature` (of the
-    centerline at the car's s), `width_left` and `width_right` (distance of the boundaries)."""
+    centerline at the arc length `track_s`, a table knot at most 5 cm behind the car's s, as
+    unwrapped as the car's own `s`), `width_left` and `width_right` (distance of the
+    boundaries there). `track_heading + track_curvature * (s - track_s)` is the centerline's
+    heading at the car, exact on arcs; the shipped car model and wall barriers use it."""
 
     kind: Literal["racing"]
     track: str = Field(description="Track file (relative to the scenario) or shipped name.")
