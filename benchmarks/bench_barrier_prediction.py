@@ -13,7 +13,7 @@ per track and variant:
 
 Variants: ``track_s`` is the shipped scenario (the track heading advanced along s from the
 context's knot, in the model and the wall rows); ``frozen`` rewrites the car model and the wall
-rows to the frozen heading they had before (`track_heading` held over the step). Tracks:
+rows to the frozen heading and widths they had before (held over the step). Tracks:
 `general`, and with `all` every circuit of `../shared/tracks` beside the repository (F1TENTH
 ones as they are, full-scale TUM ones at scale 0.2, so the narrowest width is ~2 m as on the
 F1TENTH circuits), imported at run time into a temporary folder; `General1` is the paper's.
@@ -39,11 +39,15 @@ from asrl_cli.worlds.track_io import import_centerline, save_track_yaml
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "tracks"
 WALL_ROWS = slice(0, 2)  # wall_left, wall_right come first in the shipped racing scenarios
-RACING_SCALE = {"f1tenth": 1.0, "tum": 0.2}
-ADVANCED = "track_heading + track_curvature * (ego.s - track_s)"
+ADVANCED = {  # the wall rows' context terms -> the frozen form they had before
+    "track_heading + track_curvature * (ego.s - track_s)": "track_heading",
+    "width_left + width_left_rate * (ego.s - track_s)": "width_left",
+    "width_right + width_right_rate * (ego.s - track_s)": "width_right",
+}
 # h rides at 0 where the raceline (margin 0.35 m) touches the wall rows' boundary (margin
-# 0.35 m): a count of h < 0 also counts rounding; these count h below -1 um and -1 mm.
-TOLERANCES = (1e-6, 1e-3)
+# 0.35 m), and the filter's SQP accepts rows met within 1e-6 (SQP_TOL): a count of h < 0 also
+# counts that; these count h below -1 um, -10 um and -1 mm.
+TOLERANCES = (1e-6, 1e-5, 1e-3)
 ADVANCED_MODEL = "(track_heading + track_curvature * (s - track_s))"
 
 
@@ -53,8 +57,9 @@ def frozen_scenario(folder: Path) -> Path:
     assert model.count(ADVANCED_MODEL) == 2, "the car model no longer advances the heading"
     (folder / "frozen_car.yaml").write_text(model.replace(ADVANCED_MODEL, "track_heading"))
     base = (shipped_dir("scenarios") / "base" / "racing.yaml").read_text()
-    assert base.count(ADVANCED) == 2, "the wall rows no longer advance the heading"
-    base = base.replace(ADVANCED, "track_heading")
+    for advanced, frozen in ADVANCED.items():
+        assert base.count(advanced) >= 1, f"the wall rows no longer use {advanced!r}"
+        base = base.replace(advanced, frozen)
     base = re.sub(r"model: kinematic_bicycle_frenet", f"model: {folder / 'frozen_car.yaml'}", base)
     base = base.replace("name: racing_base", "name: racing_frozen_heading")
     path = folder / "racing_frozen.yaml"
@@ -72,7 +77,7 @@ def track_files(folder: Path, which: list[str]) -> dict[str, str]:
                 out.update(track_files(folder, [label]))
         elif name in circuits:
             c = circuits[name]
-            track = import_centerline(c.centerline, scale=RACING_SCALE[c.layout])
+            track = import_centerline(c.centerline, scale=c.racing_scale)
             out[name] = str(save_track_yaml(track, folder / f"{name}.yaml"))
         else:
             out[name] = name
@@ -84,17 +89,19 @@ def measure(scenario: str, track: str, steps: int) -> dict[str, float]:
     env = env_from_compiled(compile_file(scenario, over))
     inner, controller = env.unwrapped, BuiltinController(env)
     ego_filter = inner._filter
-    pending: list[np.ndarray] = []  # the last control step's prediction
+    pending: list[tuple[int, np.ndarray]] = []  # (control step, its prediction)
     misses, curvature = [], []
 
     def predicting_filter(u_nom, gamma):
-        # Called each control step after the track context of the new state is written.
-        if pending:
+        # Called after the track context of the state is written: once a control step, twice
+        # where the env takes the context again at the QP's input (the second call counts).
+        step = inner.race.steps
+        if pending and pending[0][0] != step:
             h_now = inner._barrier_rows(u_nom)[0][WALL_ROWS]  # h does not depend on u
-            misses.append(h_now - pending.pop())
+            misses.append(h_now - pending.pop()[1])
             curvature.append(abs(inner._t_curv[inner._idx(inner._track_s()[0])]))
         res = ego_filter(u_nom, gamma)
-        pending.append(inner._barrier_rows(res.u)[1][WALL_ROWS].copy())  # at the applied input
+        pending[:] = [(step, inner._barrier_rows(res.u)[1][WALL_ROWS].copy())]  # applied input
         return res
 
     inner._filter = predicting_filter
@@ -154,7 +161,8 @@ def main() -> None:
                 rows.append(row)
                 print(
                     f"{name:>16} {variant:>8}: wall h<0 {row['wall_h_negative_rate']:.3f}"
-                    f" (< -1um {row['wall_h_below_-1e-06_rate']:.3f}, < -1mm"
+                    f" (< -1um {row['wall_h_below_-1e-06_rate']:.3f}, < -10um"
+                    f" {row['wall_h_below_-1e-05_rate']:.3f}, < -1mm"
                     f" {row['wall_h_below_-0.001_rate']:.3f}; all rows"
                     f" {row['any_h_negative_rate']:.3f}) of {row['feasible_steps']} slack-free"
                     f" RL steps; all steps {row['wall_h_negative_rate_all_steps']:.3f};"

@@ -38,6 +38,7 @@ from asrl_cli.worlds.lidar import Lidar
 # both in one control step count as a car crash) or a wall; or time ran out.
 OUTCOMES = ("won", "finished_not_first", "crashed_car", "crashed_wall", "timed_out")
 PREVIEW_M = np.arange(1.0, 11.0)  # track preview points ahead of the ego, m (paper: 10 over 10 m)
+CONTEXT_COLUMN = {name: i for i, name in enumerate(TRACK_CONTEXT)}
 OPP_FEATURES = 6  # present, ds, dey, dv, sin dpsi, cos dpsi
 EGO_FEATURES = 6 + 2 * PREVIEW_M.size  # v, ey, sin/cos epsi, widths; curvature and raceline ahead
 
@@ -109,9 +110,11 @@ class RacingEnv(gym.Env):
         self._p, self._psi, self._v = sl["p"], sl["psi"].start, sl["v"].start
         self._s = sl["s"].start if "s" in sl else None
         self._ey = sl["ey"].start if "ey" in sl else None
-        self._ctx_model = {
-            k: self.model.param_names.index(k) for k in TRACK_CONTEXT if k in self.model.param_names
-        }
+        # Track context columns: of the model params, and (per barrier, in reset) of the
+        # barriers' params, each with its TRACK_CONTEXT index.
+        used = [k for k in TRACK_CONTEXT if k in self.model.param_names]
+        self._ctx_cols = np.array([self.model.param_names.index(k) for k in used], np.intp)
+        self._ctx_of_model = np.array([TRACK_CONTEXT.index(k) for k in used], np.intp)
         self._tables()
         self._rows = [self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers]
         self.filter = SafetyFilter.for_barriers(
@@ -172,6 +175,21 @@ class RacingEnv(gym.Env):
         self._t_rl = np.interp(grid, s_rl[order], e_rl[order], period=track.length)
         self._t_vrl = np.interp(grid, s_rl[order], self.raceline.v[order], period=track.length)
         self._n_table = n
+        # Heading (unwrapped) and widths as piecewise-linear functions of s for the track
+        # context (linear in s is exact on arcs), one knot past the end; the heading's last
+        # knot adds the lap's total turn.
+        heading = np.unwrap(self._t_heading)
+        knots = np.column_stack([heading, self._t_wl, self._t_wr, self._t_curv])
+        knots = np.vstack([knots, knots[:1]])
+        knots[-1, 0] += 2 * np.pi * np.round((heading[-1] - heading[0]) / (2 * np.pi))
+        self._lin, self._lin_slope = knots[:-1].copy(), np.diff(knots, axis=0)
+
+    def _linear(self, s: np.ndarray) -> np.ndarray:
+        """(len(s), 4) heading (unwrapped), left and right width, curvature, linear between
+        the knots."""
+        x = np.mod(s * (1.0 / self._ds), self._n_table)
+        k = x.astype(np.intp)
+        return self._lin[k] + self._lin_slope[k] * (x - k)[:, None]
 
     def _idx(self, s: np.ndarray) -> np.ndarray:
         return (np.floor(np.asarray(s) / self._ds).astype(int)) % self._n_table
@@ -218,9 +236,17 @@ class RacingEnv(gym.Env):
         drawn = [self.compiled.ego_plan.draw(b, rng) for b in self.compiled.ego_plan.barriers]
         self._params_all = np.concatenate(drawn) if drawn else np.zeros(0)
         params, start = {}, 0
+        ctx_params, ctx_of_params = [], []
         for b, values in zip(self.compiled.ego_plan.barriers, drawn, strict=True):
             params[b.name] = self._params_all[start : start + values.size]
+            for name in TRACK_CONTEXT:  # the track context the world writes into them
+                if name in b.param_names:
+                    ctx_params.append(start + b.param_names.index(name))
+                    ctx_of_params.append(TRACK_CONTEXT.index(name))
             start += values.size
+        self._ctx_params = np.array(ctx_params, np.intp)
+        self._ctx_of_params = np.array(ctx_of_params, np.intp)
+        self._context = np.zeros((n, len(TRACK_CONTEXT)))
         self.filter.set_input_bounds(u_lo[0], u_hi[0])
         self.filter.reset()
         self.race = RaceState(
@@ -379,45 +405,37 @@ class RacingEnv(gym.Env):
     def _write_context(self) -> None:
         """Track context of every car into the model params (and the ego's barrier params).
 
-        Heading and widths are those of the table knot at or before the car's s, ``track_s``
-        is that knot's arc length (unwrapped like the car's own s), and ``track_curvature`` is
-        the mean curvature from the knot to where the car's s will be after one control step
-        at its present rate: the centerline's heading change over that stretch divided by its
-        length.
-        ``track_heading + track_curvature * (s - track_s)`` is then the heading at the car now
-        and (up to the car's change of speed within the step) after the step, on arcs and
-        clothoids and across their joins alike, which is what the one-step prediction of the
-        wall barriers needs."""
+        ``track_s`` is the car's s (unwrapped like its state), ``track_heading`` and the widths
+        are the centerline's there (linear between the 5 cm table knots: exact on arcs, and
+        the same function at every step), and ``track_curvature`` / ``width_left_rate`` /
+        ``width_right_rate`` are their mean rates from there to where the car's s will be
+        after one control step at its present rate (``v cos(epsi) / (1 - ey kappa)``, as in
+        the Frenet car model): ``track_heading + track_curvature * (s - track_s)`` is then the
+        centerline's heading at the car now and after the step, on arcs, clothoids and across
+        their joins alike, which is what the one-step prediction of the wall rows needs."""
         race = self.race
         s = self._track_s()
-        i = self._idx(s)
-        past_knot = s - np.floor(s / self._ds) * self._ds  # in [0, ds)
-        own_s = race.x[:, self._s] if self._s is not None else s
-        # Where the car's s will be after the step: s' as in the Frenet car model, at the
-        # knot's heading and curvature (it differs from v by 1 / (1 - ey kappa) in corners).
-        ey = race.x[:, self._ey] if self._ey is not None else 0.0
-        rate = race.x[:, self._v] * np.cos(race.x[:, self._psi] - self._t_heading[i])
-        rate /= np.maximum(1.0 - ey * self._t_curv[i], 0.1)
-        reach = past_knot + np.maximum(rate, 0.0) * self.world.control_period_s
-        turn = np.angle(
-            np.exp(1j * (self.track.heading(s - past_knot + reach) - self._t_heading[i]))
-        )
-        values = {
-            "track_heading": self._t_heading[i],
-            "track_curvature": np.where(
-                reach > 1e-9, turn / np.maximum(reach, 1e-9), self._t_curv[i]
-            ),
-            "track_s": own_s - past_knot,
-            "width_left": self._t_wl[i],
-            "width_right": self._t_wr[i],
-        }
-        for name, col in self._ctx_model.items():
-            race.theta[:, col] = values[name]
-            race.theta_filter[col] = values[name][0]
-        for b in self.compiled.ego_plan.barriers:
-            for name in TRACK_CONTEXT:
-                if name in b.param_names:
-                    race.barrier_params[b.name][b.param_names.index(name)] = values[name][0]
+        x = race.x
+        ey = x[:, self._ey] if self._ey is not None else 0.0
+        here = self._linear(s)
+        rate = x[:, self._v] * np.cos(x[:, self._psi] - here[:, 0])
+        rate /= np.maximum(1.0 - ey * here[:, 3], 0.1)
+        stretch = np.maximum(rate * self.world.control_period_s, 1e-9)[:, None]
+        change = self._linear(s + stretch[:, 0]) - here
+        # The unwrapped heading drops by the lap's turn across the seam: wrap its change.
+        change[:, 0] -= np.round(change[:, 0] / (2 * np.pi)) * (2 * np.pi)
+        rates = change / stretch  # the mean curvature and width slopes over the stretch
+        ctx, col = self._context, CONTEXT_COLUMN
+        ctx[:, col["track_heading"]] = here[:, 0]
+        ctx[:, col["track_curvature"]] = rates[:, 0]
+        ctx[:, col["track_s"]] = x[:, self._s] if self._s is not None else s
+        ctx[:, col["width_left"]], ctx[:, col["width_right"]] = here[:, 1], here[:, 2]
+        ctx[:, col["width_left_rate"]] = rates[:, 1]
+        ctx[:, col["width_right_rate"]] = rates[:, 2]
+        if self._ctx_cols.size:
+            race.theta[:, self._ctx_cols] = ctx[:, self._ctx_of_model]
+            race.theta_filter[self._ctx_cols] = ctx[0, self._ctx_of_model]
+        self._params_all[self._ctx_params] = ctx[0, self._ctx_of_params]
 
     def _track_s(self) -> np.ndarray:
         race = self.race

@@ -24,6 +24,8 @@ TRACK_CONTEXT = (
     "track_s",
     "width_left",
     "width_right",
+    "width_left_rate",
+    "width_right_rate",
 )
 
 

@@ -178,8 +178,11 @@ class RacingWorld(Strict):
     barrier parameter with these names: `track_heading` and `track_curvature` (of the
     centerline at the arc length `track_s`, a table knot at most 5 cm behind the car's s, as
     unwrapped as the car's own `s`), `width_left` and `width_right` (distance of the
-    boundaries there). `track_heading + track_curvature * (s - track_s)` is the centerline's
-    heading at the car, exact on arcs; the shipped car model and wall barriers use it."""
+    boundaries there). `track_curvature` and `width_left_rate` / `width_right_rate` are the
+    mean curvature and width slopes from that knot to where the car's s will be after one
+    control step, so `track_heading + track_curvature * (s - track_s)` and `width_left +
+    width_left_rate * (s - track_s)` are the heading and width at the car now and after the
+    step (exact on arcs); the shipped car model and wall barriers use them."""
 
     kind: Literal["racing"]
     track: str = Field(description="Track file (relative to the scenario) or shipped name.")

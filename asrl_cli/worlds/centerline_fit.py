@@ -282,6 +282,13 @@ def fit_centerline(
         ell = lo
         c = fit.coefficients(ell)
         residual = fit.residual(c)
+        if residual.max() > tol:
+            raise FitFailure(
+                f"the points scatter by {sigma:.3g} m (noise level): no curve through their"
+                f" scatter stays within the tolerance {tol:.3g} m of every point (the closest"
+                f" is {residual.max():.3g} m off); allow a larger --tolerance (about 4 x the"
+                " noise)"
+            )
     # Widths on the same parameter, smoothed to their own noise level (at least as the line).
     wfits = [_LeastSquares(fit.u, widths[:, k], period, m) for k in (0, 1)]
     sigma_w = max(estimate_noise_1d(w_left), estimate_noise_1d(w_right))

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+TUM_RACING_SCALE = 0.2
+
 
 @dataclass(frozen=True)
 class Circuit:
@@ -20,6 +22,14 @@ class Circuit:
     layout: str  # "f1tenth" (1:10 scale, <T>_centerline.csv) or "tum" (full scale, tracks/)
     centerline: Path
     raceline: Path | None
+
+    @property
+    def racing_scale(self) -> float:
+        """The scale at which F1TENTH cars race it: F1TENTH circuits as they are; full-scale
+        TUM ones at 0.2, where their narrowest width (~2 m) is that of the F1TENTH circuits
+        (2.2 m). At 0.1, the cars' scale, a 12 m track is 1.2 m wide and the walls' margins
+        leave no room."""
+        return 1.0 if self.layout == "f1tenth" else TUM_RACING_SCALE
 
     @property
     def label(self) -> str:

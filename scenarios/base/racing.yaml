@@ -35,24 +35,27 @@ safety:
     # Walls (paper eq. cbf:f110_wall): lateral distance to the boundary minus the distance
     # needed to stop the lateral motion, minus a margin (0.35 m: at least the footprint's
     # half-diagonal 0.33 m, so h >= 0 keeps the car off the wall at any heading). Widths
-    # come from the track. The track heading at the car is advanced from the context's knot
-    # track_s along s at its curvature, as in the car model: the predicted h of the next step
-    # is then exact on arcs too (the paper's frozen heading missed by ~kappa v dt on curves).
+    # come from the track. The track heading and width at the car are advanced from the
+    # context's knot track_s along s (the racing world's docs list the context), as in the
+    # car model: the predicted h of the next step is then exact on arcs and where the width
+    # changes too (the paper's frozen heading missed by ~kappa v dt on curves).
     - name: wall_left
       where:
         heading: "track_heading + track_curvature * (ego.s - track_s)"
         dey: "ego.v * sin(ego.psi - heading)"   # lateral speed, to the left
-      h: "(width_left - ego.ey) - max(dey, 0)^2 / (2 * a_lat) - margin"
-      params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, track_heading: 0.0,
-               track_curvature: 0.0, track_s: 0.0}
+        width: "width_left + width_left_rate * (ego.s - track_s)"
+      h: "(width - ego.ey) - max(dey, 0)^2 / (2 * a_lat) - margin"
+      params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, width_left_rate: 0.0,
+               track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
     - name: wall_right
       where:
         heading: "track_heading + track_curvature * (ego.s - track_s)"
         dey: "ego.v * sin(ego.psi - heading)"
-      h: "(width_right + ego.ey) - max(-dey, 0)^2 / (2 * a_lat) - margin"
-      params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, track_heading: 0.0,
-               track_curvature: 0.0, track_s: 0.0}
+        width: "width_right + width_right_rate * (ego.s - track_s)"
+      h: "(width + ego.ey) - max(-dey, 0)^2 / (2 * a_lat) - margin"
+      params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, width_right_rate: 0.0,
+               track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
     # Opponents (paper eq. cbf:f110_opponent), braking that fades with speed:
     # a_max (1 - v / v_max), guarded at v >= v_max and at zero distance in the expression.
