@@ -46,9 +46,22 @@ def _ids(rows: list[RecordedRow]) -> list[str]:
 
 
 def _assert_reproduces(row: RecordedRow) -> None:
+    if row.stale:  # declared, with the reason and the rerun command, in its STALE.md
+        pytest.skip(f"stale: {row.stale}")
     drift = check_row(row, ROOT)
     lines = [f"{k}: recorded {a!r}, rerun {b!r}" for k, (a, b) in drift.changed.items()]
     assert not drift.changed, f"{row.name} drifted:\n" + "\n".join(lines)
+
+
+def test_a_stale_table_says_why_and_how_to_rerun_it():
+    """A table may be declared stale only with its reason and the command that refreshes it."""
+    for row in ROWS:
+        if row.stale:
+            note = row.source.parent / "STALE.md"
+            if row.source.parent.name == "policies":
+                note = row.source.with_name(row.source.name.replace("_eval.json", ".STALE.md"))
+            text = note.read_text()
+            assert "asrl " in text or "scripts/" in text, f"{note} names no rerun command"
 
 
 def test_every_card_and_results_table_has_rows():

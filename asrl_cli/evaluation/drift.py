@@ -44,6 +44,7 @@ class RecordedRow:
     label: str
     cell: Cell
     recorded: dict[str, float]
+    stale: str | None = None  # why the table is known not to reproduce (its STALE.md)
 
     @property
     def name(self) -> str:
@@ -125,7 +126,8 @@ def card_rows(policies: Path) -> list[RecordedRow]:
             else:
                 controller = {"kind": "policy", "path": str(policies / f"{name}.pt")}
             cell = Cell(scenario, controller, episodes, seed, [], nominal)
-            rows.append(RecordedRow(results, label, cell, recorded_metrics(summary)))
+            stale = stale_note(policies / f"{name}.STALE.md")
+            rows.append(RecordedRow(results, label, cell, recorded_metrics(summary), stale))
     return rows
 
 
@@ -172,14 +174,28 @@ def sweep_rows(directory: Path) -> list[RecordedRow]:
     return rows
 
 
+def stale_note(path: Path) -> str | None:
+    """A table declared stale: `<dir>/STALE.md` for a grid or sweep, `<name>.STALE.md` beside a
+    policy card. Its first line says why; the table then must be rerun, and the check reports
+    it as stale instead of rerunning it."""
+    note = path if path.name.endswith("STALE.md") else path / "STALE.md"
+    if not note.is_file():
+        return None
+    return note.read_text().strip().splitlines()[0].lstrip("# ").strip()
+
+
 def recorded_rows(root: Path) -> list[RecordedRow]:
     """Every recorded row of a checkout: policies/ cards, then docs/results grids and sweeps."""
     rows = card_rows(root / "policies")
     for directory in sorted((root / "docs" / "results").iterdir()):
+        found = []
         if (directory / "results.csv").is_file():
-            rows += grid_rows(directory)
+            found = grid_rows(directory)
         elif (directory / "sweep.csv").is_file():
-            rows += sweep_rows(directory)
+            found = sweep_rows(directory)
+        for row in found:
+            row.stale = stale_note(directory)
+        rows += found
     return rows
 
 
