@@ -74,9 +74,7 @@ def test_circuit_raceline_bends_less_and_keeps_its_margin(label: str, folder: st
     center = track.position(np.arange(0, track.length, 0.2 * track.size_factor))
     assert bending_energy(line.xy) < 0.9 * bending_energy(center)
     s = np.linspace(0, track.length, 20000, endpoint=False)
-    assert np.percentile(np.abs(line.curvature), 95) < np.percentile(
-        np.abs(track.curvature(s)), 95
-    )
+    assert np.percentile(np.abs(line.curvature), 95) < np.percentile(np.abs(track.curvature(s)), 95)
     s_line, ey = track.to_frenet(line.xy)
     wl, wr = track.widths(s_line)
     tol = 1e-3 * track.size_factor  # a mm (at F1TENTH scale): the bounds hold between nodes too

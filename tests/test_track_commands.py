@@ -108,3 +108,13 @@ def test_bad_track_file_names_file(tmp_path: Path) -> None:
     ):
         with pytest.raises(TrackError, match="bad.yaml"):
             call()
+
+
+def test_show_track_draws_a_track_whose_raceline_failed(tmp_path: Path, caplog) -> None:
+    # A margin wider than the half-width leaves the QP nothing to do: the raceline falls back
+    # to the middle of the track, with a warning, and the track is still drawn.
+    out = show_track(TRACKS_DIR / "oval.yaml", tmp_path / "oval.png", raceline_margin_m=1.5)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "leaves no room" in caplog.text and "the raceline is the centerline" in caplog.text
+    summary = compute_raceline(TRACKS_DIR / "oval.yaml", margin_m=1.5)
+    assert summary["status"] == "centerline"
