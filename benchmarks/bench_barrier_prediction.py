@@ -93,8 +93,8 @@ def measure(scenario: str, track: str, steps: int) -> dict[str, float]:
     misses, curvature = [], []
 
     def predicting_filter(u_nom, gamma):
-        # Called after the track context of the state is written: once a control step, twice
-        # where the env takes the context again at the QP's input (the second call counts).
+        # Called after the track context of the state is written, once a control step (if a
+        # step calls it again, its last call is the prediction that counts).
         step = inner.race.steps
         if pending and pending[0][0] != step:
             h_now = inner._barrier_rows(u_nom)[0][WALL_ROWS]  # h does not depend on u
