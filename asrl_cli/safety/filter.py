@@ -73,7 +73,9 @@ class FilterResult:
     fallback: bool  # the fallback input was applied
     h: np.ndarray  # barrier value per barrier row (0 where off)
     active: np.ndarray  # barrier rows in use
-    bound_slack: np.ndarray | None = None  # per state-bound row (None: the filter has none)
+    # the state bounds' violation: per state-bound row, or per input where they are folded
+    # into the input box (solve_sqp box=...); None where the filter has none
+    bound_slack: np.ndarray | None = None
 
 
 @lru_cache(maxsize=32)
