@@ -22,15 +22,21 @@ safety:
   barriers:
     - name: wall_left
       where:
-        dey: "ego.v * sin(ego.psi - track_heading)"   # lateral speed, to the left
-      h: "(width_left - ego.ey) - max(dey, 0)^2 / (2 * a_lat) - margin"
-      params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, track_heading: 0.0}
+        heading: "track_heading + track_curvature * (ego.s - track_s)"
+        dey: "ego.v * sin(ego.psi - heading)"   # lateral speed, to the left
+        width: "width_left + width_left_rate * (ego.s - track_s)"
+      h: "(width - ego.ey) - max(dey, 0)^2 / (2 * a_lat) - margin"
+      params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, width_left_rate: 0.0,
+               track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
     - name: wall_right
       where:
-        dey: "ego.v * sin(ego.psi - track_heading)"
-      h: "(width_right + ego.ey) - max(-dey, 0)^2 / (2 * a_lat) - margin"
-      params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, track_heading: 0.0}
+        heading: "track_heading + track_curvature * (ego.s - track_s)"
+        dey: "ego.v * sin(ego.psi - heading)"
+        width: "width_right + width_right_rate * (ego.s - track_s)"
+      h: "(width + ego.ey) - max(-dey, 0)^2 / (2 * a_lat) - margin"
+      params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, width_right_rate: 0.0,
+               track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
     - name: opponent
       for_each: other

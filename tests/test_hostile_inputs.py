@@ -417,8 +417,10 @@ CASES: list[Case] = [
             "bomb_track.yaml": scenario("world: {track: bomb.track.yaml}", base=RACING),
             "bomb.track.yaml": BOMB_TRACK,
         },
-        r"bomb_track\.yaml:4:\d+",
-        r"bomb\.track\.yaml:8:\d+: invalid YAML: this alias expands the document",
+        # the track file's position first, then where the scenario names it
+        r"bomb\.track\.yaml:8:\d+",
+        r"invalid YAML: this alias expands the document.*named by world\.track at "
+        r"\S*bomb_track\.yaml:4:\d+",
     ),
     Case(
         "a track 4e9 m long",
@@ -426,8 +428,9 @@ CASES: list[Case] = [
             "long_track.yaml": scenario("world: {track: long.track.yaml}", base=RACING),
             "long.track.yaml": LONG_TRACK,
         },
-        r"long_track\.yaml:4:\d+",
-        r"the centerline is 4,000,000,000 m long; at most 25,000 m",
+        r"long\.track\.yaml",  # the whole file is the problem: no line of its own
+        r"the centerline is 4,000,000,000 m long; at most 25,000 m.*named by world\.track at "
+        r"\S*long_track\.yaml:4:\d+",
     ),
     # ------------------------------------------------------------------ the command line
     Case(

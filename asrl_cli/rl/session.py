@@ -83,8 +83,9 @@ def start(
     scenario: str, overrides: Sequence[str], root: Path, progress: bool = True
 ) -> TrainResult:
     """Train a scenario from scratch with its `training:` block (after overrides)."""
-    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs", create=True)
+    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs")  # before the (slow) compile
     compiled = compile_file(scenario, overrides)
+    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs", create=True)  # a refused scenario makes none
     config: TrainConfig = compiled.spec.training
     run = new_run_dir(root, compiled.name, config.seed)
     with _held(run):
