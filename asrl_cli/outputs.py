@@ -507,12 +507,7 @@ def claim_file(
     lock file is ``.<name>.asrl-lock`` beside it. Write the file with ``write_*`` or
     ``replacing``, so that it is replaced whole or not at all."""
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{label} {path} is a directory: give a file name")
-    if not path.name or path.name in (".", ".."):
-        raise OutputError(f"{label} {path}: give a file name")
-    _check_route(path.parent, label)  # the file itself may exist: it is replaced whole
-    _check_space(path, label, need_bytes)
+    check_file(path, need_bytes, label)
     if not path.parent.is_dir():
         _make_dir(path.parent, label)
     lock = _Lock(path.with_name(f".{path.name}{LOCK_NAME}"), path, label, command)

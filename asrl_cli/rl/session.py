@@ -12,6 +12,7 @@ checkpoint so the command line can say how to resume.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -83,9 +84,15 @@ def start(
     scenario: str, overrides: Sequence[str], root: Path, progress: bool = True
 ) -> TrainResult:
     """Train a scenario from scratch with its `training:` block (after overrides)."""
-    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs")  # before the (slow) compile
-    compiled = compile_file(scenario, overrides)
-    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs", create=True)  # a refused scenario makes none
+    made = not root.exists()
+    outputs.check_dir(root, RUN_SPACE_BYTES, "--runs", create=True)  # before the (slow) compile
+    try:
+        compiled = compile_file(scenario, overrides)
+    except BaseException:
+        if made:  # a refused scenario leaves no --runs directory behind
+            with contextlib.suppress(OSError):
+                root.rmdir()
+        raise
     config: TrainConfig = compiled.spec.training
     run = new_run_dir(root, compiled.name, config.seed)
     with _held(run):
