@@ -5,5 +5,7 @@ extends: base/navigation.yaml
 name: navigation
 training:
   frame_stack: 1                    # ablation column of the paper's table
-  distribution: perturbed_gaussian  # RPO, alpha 0.5
-  rpo_alpha: 0.5
+  algorithm:
+    name: asrl
+    distribution: perturbed_gaussian  # RPO, alpha 0.5
+    rpo_alpha: 0.5

@@ -3,3 +3,5 @@
 asrl: 1
 extends: base/racing.yaml
 name: racing_2opp
+training:
+  algorithm: {name: asrl, pid_kp: 1.0}   # paper Table, racing column (K_I, K_D 0.1: defaults)

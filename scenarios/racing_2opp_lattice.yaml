@@ -8,5 +8,4 @@ agents:
     nominal: {kind: lattice, replan_every_steps: 5}
 training:
   frame_stack: 1
-  distribution: perturbed_gaussian
-  rpo_alpha: 0.5
+  algorithm: {name: asrl, pid_kp: 1.0, distribution: perturbed_gaussian, rpo_alpha: 0.5}

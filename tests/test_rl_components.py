@@ -23,32 +23,60 @@ from asrl_cli.rl.rollout import EnvRunner, RolloutBuffer, env_seeds, rollout_gen
 # --- config ----------------------------------------------------------------------------------
 def test_config_defaults_are_the_papers_and_round_trip() -> None:
     cfg = TrainConfig()
-    assert (cfg.total_steps, cfg.lr, cfg.num_envs, cfg.steps_per_env) == (1_000_000, 3e-4, 4, 2048)
-    assert (cfg.minibatches, cfg.epochs, cfg.gamma, cfg.gae_lambda) == (32, 10, 0.99, 0.95)
-    assert (cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_ema_alpha, cfg.pid_delay) == (
+    algo = cfg.algorithm
+    assert algo.name == "asrl"
+    assert (cfg.total_steps, algo.lr, cfg.num_envs, cfg.steps_per_env) == (1_000_000, 3e-4, 4, 2048)
+    assert (algo.minibatches, algo.epochs, algo.gamma, algo.gae_lambda) == (32, 10, 0.99, 0.95)
+    assert (algo.pid_kp, algo.pid_ki, algo.pid_kd, algo.pid_ema_alpha, algo.pid_delay) == (
         10.0,
         0.1,
         0.1,
         0.95,
         1,
     )
-    assert (cfg.cost_limit, cfg.lagrange_init, cfg.lagrange_max, cfg.frame_stack) == (
+    assert (cfg.cost_limit, algo.lagrange_init, algo.lagrange_max, cfg.frame_stack) == (
         0.25,
         1.0,
         100.0,
         5,
     )
-    assert cfg.actor_hidden == (64, 64) and cfg.distribution == "gaussian"
-    assert cfg.rpo_alpha == 0.5 and cfg.num_updates == 123 and cfg.batch_size == 8192
+    assert algo.actor_hidden == (64, 64) and algo.distribution == "gaussian"
+    assert algo.rpo_alpha == 0.5 and cfg.num_updates == 123 and cfg.batch_size == 8192
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
-    assert isinstance(cfg.to_dict()["actor_hidden"], list)
+    assert isinstance(cfg.to_dict()["algorithm"]["actor_hidden"], list)
+
+
+def test_config_without_algorithm_loads_as_asrl() -> None:
+    """Configs, cards and resume files written before `training.algorithm` existed were flat."""
+    flat = {"num_envs": 2, "pid_kp": 1.0, "distribution": "perturbed_gaussian", "frame_stack": 1}
+    cfg = TrainConfig.from_dict(flat)
+    assert cfg.algorithm.name == "asrl" and cfg.algorithm.pid_kp == 1.0
+    assert cfg.algorithm.distribution == "perturbed_gaussian" and cfg.frame_stack == 1
+    assert TrainConfig(algorithm={"pid_kp": 2.0}).algorithm.name == "asrl"  # name defaults
+    with pytest.raises(ValueError, match="pid_kp -> algorithm.pid_kp"):
+        TrainConfig.from_dict({"pid_kp": 1.0, "algorithm": {"name": "asrl"}})
+    assert cfg.replace(lr=1e-4).algorithm.lr == 1e-4  # an ASRL key, as before
+
+
+def test_each_algorithm_accepts_only_its_own_keys() -> None:
+    with pytest.raises(ValueError, match="pid_kp"):
+        TrainConfig(algorithm={"name": "td3_lag", "pid_kp": 1.0})
+    with pytest.raises(ValueError, match="unknown|does not match|name"):
+        TrainConfig(algorithm={"name": "sac_lag"})
+    td3 = TrainConfig(algorithm={"name": "td3_lag"})
+    assert td3.algorithm.policy_delay == 2 and td3.batch_size == 2048  # steps per epoch
+    assert td3.num_updates == 489  # ceil(1M / 2048)
+    with pytest.raises(ValueError, match="does not divide by num_envs"):
+        TrainConfig(num_envs=3, algorithm={"name": "ppo_lag"})
+    # switching the algorithm keeps nothing of the previous one's keys
+    assert TrainConfig().replace(algorithm={"name": "cpo"}).algorithm.target_kl == 0.01
 
 
 def test_config_rejects_typos_and_bad_values() -> None:
     with pytest.raises(ValueError, match="unknown TrainConfig field.*pid_kpp"):
         TrainConfig.from_dict({"pid_kpp": 1.0})
     with pytest.raises(ValueError, match="distribution"):
-        TrainConfig(distribution="beta")  # type: ignore[arg-type]
+        TrainConfig(algorithm={"distribution": "beta"})
     with pytest.raises(ValueError, match="minibatches"):
         TrainConfig(num_envs=1, steps_per_env=4, minibatches=8)
     with pytest.raises(ValueError, match="num_envs"):

@@ -1,4 +1,4 @@
-"""ASRL trainer: PPO + PID-Lagrangian with a multi-head (action, gamma) actor.
+"""The trainer: ASRL (PPO + PID-Lagrangian, multi-head actor) and safe-RL baselines.
 
 Public API::
 
@@ -19,7 +19,7 @@ from asrl_cli.rl.model import ActorCritic
 from asrl_cli.rl.normalize import ObsNormalizer, RewardScaler, RunningMeanStd
 from asrl_cli.rl.pid_lagrangian import PIDLagrangian, PIDLagrangianState, violation_probability
 from asrl_cli.rl.policy import LoadedPolicy, SpaceMismatchError
-from asrl_cli.rl.ppo import EVAL_ENV_INDEX, PROGRESS_COLUMNS, TrainResult, train
+from asrl_cli.rl.trainer import EVAL_ENV_INDEX, PROGRESS_COLUMNS, TrainResult, train
 
 __all__ = [
     "EVAL_ENV_INDEX",

@@ -49,19 +49,28 @@ def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
     return (-0.5 * z.pow(2) - log_std - _LOG_SQRT_2PI).sum(-1)
 
 
-def _linear(in_dim: int, out_dim: int, gain: float) -> nn.Linear:
-    """Linear layer with orthogonal weights (given gain) and zero bias."""
+INITS = ("orthogonal", "torch")
+"""Weight initialisations: ``orthogonal`` (CleanRL's: orthogonal weights with a per-layer gain,
+zero bias; ASRL) or ``torch`` (nn.Linear's own: kaiming_uniform(a=sqrt(5)) weights and uniform
+bias, which is OmniSafe's ``kaiming_uniform`` mode; the baselines)."""
+
+
+def _linear(in_dim: int, out_dim: int, gain: float, init: str = "orthogonal") -> nn.Linear:
+    """Linear layer: orthogonal weights (given gain) and zero bias, or torch's default."""
     layer = nn.Linear(in_dim, out_dim)
-    nn.init.orthogonal_(layer.weight, gain)
-    nn.init.zeros_(layer.bias)
+    if init == "orthogonal":
+        nn.init.orthogonal_(layer.weight, gain)
+        nn.init.zeros_(layer.bias)
     return layer
 
 
-def mlp(in_dim: int, hidden: Sequence[int], activation: str) -> nn.Sequential:
+def mlp(
+    in_dim: int, hidden: Sequence[int], activation: str, init: str = "orthogonal"
+) -> nn.Sequential:
     """Hidden layers only (orthogonal init, gain sqrt(2)), each followed by the activation."""
     layers: list[nn.Module] = []
     for width in hidden:
-        layers += [_linear(in_dim, width, math.sqrt(2.0)), _ACTIVATIONS[activation]()]
+        layers += [_linear(in_dim, width, math.sqrt(2.0), init), _ACTIVATIONS[activation]()]
         in_dim = width
     return nn.Sequential(*layers)
 
@@ -81,6 +90,7 @@ class ActorCritic(nn.Module):
     :param distribution: ``"gaussian"`` or ``"perturbed_gaussian"`` (RPO).
     :param rpo_alpha: half-width of the RPO mean perturbation.
     :param init_log_std: initial log-std of every head.
+    :param init: weight initialisation, one of ``INITS``.
     """
 
     def __init__(
@@ -93,8 +103,11 @@ class ActorCritic(nn.Module):
         distribution: str = "gaussian",
         rpo_alpha: float = 0.5,
         init_log_std: float = 0.0,
+        init: str = "orthogonal",
     ) -> None:
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"unknown init {init!r}; use one of {INITS}")
         if activation not in _ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; use one of {list(_ACTIVATIONS)}")
         if distribution not in ("gaussian", "perturbed_gaussian"):
@@ -108,7 +121,7 @@ class ActorCritic(nn.Module):
         self.rpo_alpha = float(rpo_alpha)
 
         # representation model phi(o_{t-k:t}) -> z
-        self.representation = mlp(obs_dim, actor_hidden, activation)
+        self.representation = mlp(obs_dim, actor_hidden, activation, init)
         z_dim = _hidden_out(obs_dim, actor_hidden)
         # one linear head and one log-std vector per non-empty action head (small init gain:
         # the initial policy is a near-zero mean, as in CleanRL)
@@ -116,32 +129,33 @@ class ActorCritic(nn.Module):
         self.log_stds = nn.ParameterDict()
         for name, dims in self.action_heads.items():
             if dims > 0:
-                self.heads[name] = _linear(z_dim, dims, 0.01)
+                self.heads[name] = _linear(z_dim, dims, 0.01, init)
                 self.log_stds[name] = nn.Parameter(torch.full((dims,), float(init_log_std)))
         # critics
         self.reward_critic = nn.Sequential(
-            mlp(obs_dim, critic_hidden, activation),
-            _linear(_hidden_out(obs_dim, critic_hidden), 1, 1.0),
+            mlp(obs_dim, critic_hidden, activation, init),
+            _linear(_hidden_out(obs_dim, critic_hidden), 1, 1.0, init),
         )
         self.cost_critic = nn.Sequential(
-            mlp(obs_dim, critic_hidden, activation),
-            _linear(_hidden_out(obs_dim, critic_hidden), 1, 1.0),
+            mlp(obs_dim, critic_hidden, activation, init),
+            _linear(_hidden_out(obs_dim, critic_hidden), 1, 1.0, init),
         )
 
     @classmethod
     def from_config(
         cls, obs_dim: int, action_heads: Mapping[str, int], config: TrainConfig
     ) -> ActorCritic:
-        """The network a ``TrainConfig`` describes, for the given spaces."""
+        """The network an ASRL ``TrainConfig`` describes, for the given spaces."""
+        algo = config.algorithm
         return cls(
             obs_dim,
             action_heads,
-            actor_hidden=config.actor_hidden,
-            critic_hidden=config.critic_hidden,
-            activation=config.activation,
-            distribution=config.distribution,
-            rpo_alpha=config.rpo_alpha,
-            init_log_std=config.init_log_std,
+            actor_hidden=algo.actor_hidden,
+            critic_hidden=algo.critic_hidden,
+            activation=algo.activation,
+            distribution=algo.distribution,
+            rpo_alpha=algo.rpo_alpha,
+            init_log_std=algo.init_log_std,
         )
 
     @property

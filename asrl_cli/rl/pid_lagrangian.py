@@ -140,16 +140,17 @@ class PIDLagrangian:
 
     @classmethod
     def from_config(cls, config: TrainConfig) -> PIDLagrangian:
-        """The controller with the gains, limit and bounds of a ``TrainConfig``."""
+        """The controller with the gains, limit and bounds of an ASRL ``TrainConfig``."""
+        algo = config.algorithm
         return cls(
-            kp=config.pid_kp,
-            ki=config.pid_ki,
-            kd=config.pid_kd,
+            kp=algo.pid_kp,
+            ki=algo.pid_ki,
+            kd=algo.pid_kd,
             cost_limit=config.cost_limit,
-            lagrange_init=config.lagrange_init,
-            lagrange_max=config.lagrange_max,
-            ema_alpha=config.pid_ema_alpha,
-            delay=config.pid_delay,
+            lagrange_init=algo.lagrange_init,
+            lagrange_max=algo.lagrange_max,
+            ema_alpha=algo.pid_ema_alpha,
+            delay=algo.pid_delay,
         )
 
     @property

@@ -22,11 +22,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from torch import nn
 
+from asrl_cli.rl.algorithms import algorithm_class
 from asrl_cli.rl.checkpoint import PolicyFileError, describe_space, load_policy_file
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.frame_stack import FrameStack
-from asrl_cli.rl.model import ActorCritic
 from asrl_cli.rl.normalize import ObsNormalizer
 
 
@@ -39,15 +40,23 @@ class LoadedPolicy:
 
     Build it with ``LoadedPolicy.load(path)``.
 
-    :param model: the actor-critic.
+    :param model: the policy network (the actor-critic; off-policy: the deterministic actor).
     :param normalizer: frozen observation normaliser.
     :param card: the training card (see ``asrl_cli.rl.checkpoint``).
+    :param config: the card's config, validated (default: read from the card).
     """
 
-    def __init__(self, model: ActorCritic, normalizer: ObsNormalizer, card: dict[str, Any]):
+    def __init__(
+        self,
+        model: nn.Module,
+        normalizer: ObsNormalizer,
+        card: dict[str, Any],
+        config: TrainConfig | None = None,
+    ):
         self.model = model.eval()
         self.normalizer = normalizer
         self.card = card
+        self.config = config if config is not None else TrainConfig.from_dict(card["config"])
 
     @classmethod
     def load(cls, path: str | Path) -> LoadedPolicy:
@@ -61,14 +70,15 @@ class LoadedPolicy:
         card = data["card"]
         try:
             config = TrainConfig.from_dict(card["config"])
+            algorithm = algorithm_class(config.algorithm.name)
             obs_dim = int(np.prod(card["observation_space"]["shape"]))
-            model = ActorCritic.from_config(obs_dim, card["action_heads"], config)
+            model = algorithm.build_network(config, obs_dim, card["action_heads"])
             model.load_state_dict(data["state_dict"], strict=True)
-            normalizer = ObsNormalizer(obs_dim, clip=config.obs_clip)
+            normalizer = algorithm.make_normalizer(config, obs_dim)
             normalizer.load_state_dict(data["obs_normalizer"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             raise PolicyFileError(f"{path}: policy does not match its card: {err}") from None
-        return cls(model, normalizer, card)
+        return cls(model, normalizer, card, config)
 
     # --- metadata ---
     @property
@@ -86,9 +96,16 @@ class LoadedPolicy:
         """Size of the frame-stacked observation the network takes."""
         return self.model.obs_dim
 
+    @property
+    def algorithm(self) -> str:
+        """The algorithm that trained it (``asrl`` for cards older than that choice)."""
+        return self.config.algorithm.name
+
     def wrap_env(self, env: gym.Env) -> gym.Env:
-        """Wrap an env with the frame stacking this policy was trained with."""
-        return FrameStack(env, self.frame_stack)
+        """Wrap an env with the frame stacking this policy was trained with, and its
+        algorithm's observation wrapper if it has one (PPO-Saute's budget feature)."""
+        stacked = FrameStack(env, self.frame_stack)
+        return algorithm_class(self.algorithm).wrap_env(stacked, self.config, False)
 
     def check_spaces(self, observation_space: gym.Space, action_space: gym.Space) -> None:
         """Raise ``SpaceMismatchError`` (a ``ValueError``) with an explanation if the spaces

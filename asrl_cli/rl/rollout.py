@@ -162,6 +162,7 @@ class ShareResult:
     episode_returns: list[float]  # raw returns of the episodes that ended, in time order
     episode_costs: list[float]  # summed cost per episode
     episode_lengths: list[int]
+    episode_end_steps: list[int]  # rollout step t (0-based) at which each episode ended
     obs_delta: Moments  # normaliser statistics of this share's observations alone
     reward_delta: Moments | None  # reward-scaler statistics of this share alone
     reward_returns: np.ndarray | None  # per-env discounted returns of the reward scaler
@@ -175,6 +176,8 @@ class RolloutStats:
     episode_returns: list[float] = field(default_factory=list)
     episode_costs: list[float] = field(default_factory=list)  # summed cost per episode
     episode_lengths: list[int] = field(default_factory=list)
+    episode_end_steps: list[int] = field(default_factory=list)
+    """Env steps (summed over envs) into the update at which each episode ended."""
     gamma_mean: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (G,)
     gamma_std: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (G,)
     gamma_all_mean: float = math.nan
@@ -252,6 +255,7 @@ class EnvRunner:
         returns: list[float] = []
         costs: list[float] = []
         lengths: list[int] = []
+        end_steps: list[int] = []
         raw_reward = np.zeros(n)
         ended = np.zeros(n, dtype=bool)
         env_s = 0.0
@@ -290,7 +294,8 @@ class EnvRunner:
                 cost_b[t, k] = c
                 term_b[t, k] = terminated
                 trunc_b[t, k] = truncated
-                self.ep_return[k] += r
+                # a wrapper that reshapes the learning reward (Saute) reports the env's own
+                self.ep_return[k] += info.get("env_reward", r)
                 self.ep_cost[k] += c
                 self.ep_length[k] += 1
                 ended[k] = terminated or truncated
@@ -298,6 +303,7 @@ class EnvRunner:
                     returns.append(float(self.ep_return[k]))
                     costs.append(float(self.ep_cost[k]))
                     lengths.append(int(self.ep_length[k]))
+                    end_steps.append(t)
                     self.ep_return[k] = self.ep_cost[k] = self.ep_length[k] = 0
                     if truncated and not terminated:
                         finals.append((k, o))
@@ -321,6 +327,7 @@ class EnvRunner:
             episode_returns=returns,
             episode_costs=costs,
             episode_lengths=lengths,
+            episode_end_steps=end_steps,
             obs_delta=normalizer.rms.delta.moments(),
             reward_delta=None
             if scaler is None or scaler.rms.delta is None
@@ -353,10 +360,12 @@ def merge_shares(
     """Join the shares' results, in share order: episode lists concatenated, normaliser and
     reward-scaler statistics merged into the trainer's, gamma statistics from the buffer."""
     stats = RolloutStats()
+    num_envs = bounds[-1][1] if bounds else 0
     for result, (a, b) in zip(results, bounds, strict=True):
         stats.episode_returns += result.episode_returns
         stats.episode_costs += result.episode_costs
         stats.episode_lengths += result.episode_lengths
+        stats.episode_end_steps += [(t + 1) * num_envs for t in result.episode_end_steps]
         normalizer.rms.merge(*result.obs_delta)
         if reward_scaler is not None:
             assert result.reward_delta is not None and result.reward_returns is not None

@@ -15,7 +15,7 @@ import gymnasium as gym
 
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.rl.checkpoint import atomic_write_text
-from asrl_cli.rl.ppo import TrainResult, train
+from asrl_cli.rl.trainer import TrainResult, train
 from asrl_cli.scenario.training import TrainConfig
 
 RESOLVED = "scenario.yaml"

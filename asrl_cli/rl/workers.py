@@ -51,7 +51,6 @@ import torch
 
 from asrl_cli.child_process import die_with_parent
 from asrl_cli.rl.config import TrainConfig
-from asrl_cli.rl.frame_stack import FrameStack
 from asrl_cli.rl.model import ActorCritic, RolloutPolicy
 from asrl_cli.rl.normalize import ObsNormalizer, RewardScaler
 from asrl_cli.rl.rollout import (
@@ -118,7 +117,9 @@ def _worker(
     try:
         cfg = TrainConfig.from_dict(config)
         a, b = bounds
-        envs = [FrameStack(make_env(i), cfg.frame_stack) for i in range(a, b)]
+        from asrl_cli.rl.algorithms.base import training_env  # it imports this module
+
+        envs = [training_env(make_env, cfg, i) for i in range(a, b)]
         for k, env in enumerate(envs):
             check_spaces(env, a + k, spaces)
         runner = EnvRunner(envs, seeds, gamma_slice, first=a)

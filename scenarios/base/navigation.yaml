@@ -61,15 +61,13 @@ safety:
 observation: {neighbours: 6}
 reward: {kind: progress}
 
-# ASRL training (paper Table "Experiments Hyperparameters", multi-robot navigation columns;
-# every other key keeps the schema's paper defaults, see docs/dsl.md#trainconfig).
+# Training (paper Table "Experiments Hyperparameters", multi-robot navigation columns; every
+# other key keeps the schema's paper defaults, see docs/dsl.md#trainconfig). The algorithm is
+# the default, ASRL, whose defaults are the navigation column (PID gains 10 / 0.1 / 0.1, a
+# Gaussian actor); scenarios that extend this one can pick another (navigation_e2e_nofilter).
 training:
   total_steps: 1000000
   num_envs: 4
   rollout_workers: auto     # rollouts in worker processes: 2,378 vs 1,471 env steps/s in one process (2 cores)
-  pid_kp: 10.0
-  pid_ki: 0.1
-  pid_kd: 0.1
   cost_limit: 0.25
   frame_stack: 5
-  distribution: gaussian

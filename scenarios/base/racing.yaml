@@ -68,14 +68,12 @@ safety:
 observation: {}
 reward: {kind: relative_progress}
 
-# ASRL training (paper Table "Experiments Hyperparameters", multi-agent racing columns).
+# Training (paper Table "Experiments Hyperparameters", multi-agent racing columns). The ASRL
+# scenarios set its racing gain (training.algorithm.pid_kp: 1) themselves, so that a scenario
+# extending this base can train another algorithm (racing_2opp_nofilter).
 training:
   total_steps: 1000000
   num_envs: 2
   rollout_workers: auto     # rollouts in worker processes: 943 vs 533 env steps/s in one process (2 cores)
-  pid_kp: 1.0
-  pid_ki: 0.1
-  pid_kd: 0.1
   cost_limit: 0.25
   frame_stack: 5
-  distribution: gaussian
