@@ -61,7 +61,9 @@ class NavigationEnv(gym.Env):
         self.class_k = spec.safety.class_k
         ego = spec.agents.ego
         self.waypoint_mode = ego.nominal.target == "waypoint"
-        n_gamma = len(compiled.gamma_groups) if self.class_k.gamma == "adaptive" else 0
+        self.filter_on = ego.safety.filter
+        adaptive = self.class_k.gamma == "adaptive" and self.filter_on
+        n_gamma = len(compiled.gamma_groups) if adaptive else 0
         self.action_heads = {"action": 2 if self.waypoint_mode else 0, "gamma": n_gamma}
         n_act = sum(self.action_heads.values())
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_act,), dtype=np.float32)
@@ -408,6 +410,10 @@ class NavigationEnv(gym.Env):
             self._ego_rows(u_lin)
             return w.h, w.h_next, w.grad, w.active
 
+        if not self.filter_on:
+            res = self.filter.unfiltered(w.u_nom0, rows_at)
+            self.last_filter = res
+            return res
         if w.slot_x is not None:
             w.slot_x[: ep.n - 1] = ep.x[1:]  # the stage's neighbour slots
 

@@ -83,7 +83,9 @@ class RacingEnv(gym.Env):
         self.track, self.raceline = compiled.track_and_raceline()
         ego = spec.agents.ego
         self.e2e = ego.nominal.kind == "local_plan"
-        n_gamma = len(compiled.gamma_groups) if self.class_k.gamma == "adaptive" else 0
+        self.filter_on = spec.agents.ego.safety.filter
+        adaptive = self.class_k.gamma == "adaptive" and self.filter_on
+        n_gamma = len(compiled.gamma_groups) if adaptive else 0
         self.action_heads = {"action": 2 if self.e2e else 0, "gamma": n_gamma}
         self.action_space = gym.spaces.Box(
             -1.0, 1.0, shape=(sum(self.action_heads.values()),), dtype=np.float32
@@ -448,6 +450,8 @@ class RacingEnv(gym.Env):
         n_opp = race.n - 1  # the opponents' rows see this step's states and track context
         self._opp_x[:n_opp] = race.x[1:]
         self._opp_theta[:n_opp] = race.theta[1:]
+        if not self.filter_on:
+            return self.filter.unfiltered(u_nom, self._barrier_rows)
         # The wall and opponent barriers are not affine in (a, beta): near h = 0 one
         # linearisation can miss, so the rows are refined at the solution (SQP).
         return self.filter.solve_sqp(

@@ -32,11 +32,19 @@ def setup_controller(
 
     if policy is not None and (gamma is not None or od_cbf is not None):
         raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
-    if policy is None and gamma is None and od_cbf is None:
+    if nominal is not None:
+        overrides = [*overrides, f"agents.ego.nominal.kind={nominal}"]
+    unfiltered = not _ego_filter(scenario, overrides)
+    if unfiltered and (gamma is not None or od_cbf is not None):
+        raise ValueError(
+            "this scenario has no safety layer (agents.ego.safety.filter: false), so --gamma / "
+            "--od-cbf would do nothing; to shield a policy with a fixed-gamma filter, evaluate "
+            "it on the filtered scenario with --set safety.class_k.gamma=fixed --set "
+            "safety.class_k.value=G"
+        )
+    if policy is None and gamma is None and od_cbf is None and not unfiltered:
         raise ValueError("the scenario's gamma is adaptive: give --gamma, --od-cbf or --policy")
     overrides = [*overrides, *gamma_overrides(gamma, od_cbf)]
-    if nominal is not None:
-        overrides.append(f"agents.ego.nominal.kind={nominal}")
     compiled = compile_file(scenario, overrides)
     env = env_from_compiled(compiled, render_mode=render_mode)
     if policy is not None:
@@ -46,4 +54,13 @@ def setup_controller(
     else:
         controller = BuiltinController(env)
         label = f"S-CBF gamma={gamma}" if gamma is not None else f"OD-CBF gamma={od_cbf}"
+        if unfiltered:
+            label = "built-in controller, no safety layer"
     return compiled, env, controller, label
+
+
+def _ego_filter(scenario: str, overrides: list[str]) -> bool:
+    """Whether the scenario's ego has its safety filter on (agents.ego.safety.filter)."""
+    from asrl_cli.scenario.registry import load_scenario
+
+    return bool(load_scenario(scenario, overrides).spec.agents.ego.safety.filter)

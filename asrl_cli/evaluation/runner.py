@@ -131,7 +131,8 @@ def run_episode(
         solves += info["qp_solves"]
         fallbacks += info["fallback"]
         interventions.append(info["intervention"])
-        gammas.append(float(np.mean(info["gamma"])))
+        gamma = info["gamma"]  # empty without a safety layer
+        gammas.append(float(np.mean(gamma)) if np.size(gamma) else float("nan"))
         min_h = min(min_h, info["h_min"])
     inner = env.unwrapped
     return EpisodeRecord(

@@ -177,6 +177,12 @@ def compile_scenario(loaded: LoadedScenario):
     groups = list(dict.fromkeys(b.group for b in plans["ego"].barriers))
     if not spec.agents.ego.safety.barriers:
         ctx.error(("agents", "ego", "safety", "barriers"), "the ego enforces no barrier")
+    if not spec.agents.others.safety.filter:
+        ctx.error(
+            ("agents", "others", "safety", "filter"),
+            "only the ego's safety filter can be switched off; other robots without a filter "
+            "are those with no barriers (or an active_if that is false)",
+        )
     n_agents = world.n_agents
     largest = int(n_agents if isinstance(n_agents, int) else n_agents.uniform_int[1])
     max_agents = world.max_agents or largest

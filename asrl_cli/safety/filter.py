@@ -40,6 +40,7 @@ from asrl_cli.safety.sqp_stage import SQP_TOL, SqpStage
 SOLVED = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
 OSQP_INFTY = 1e30  # osqp's infinity: bounds beyond it are treated as absent
 NOMINAL_SAFE = "nominal safe"  # status when the nominal input met every row: no QP was solved
+FILTER_OFF = "filter off"  # agents.ego.safety.filter: false, the nominal input applied as it is
 EXACT = "solved exact"  # status of a feasible QP solved by exact enumeration (1-2 inputs)
 # The enumeration costs O(rows^3): measured 5.8 us at 4 rows, 12 us at 6, 26 us at 10, 64 us at
 # 12 (`benchmarks/bench_small_qp.py`). It is used up to 12 rows (10 opponents and 2 walls) even
@@ -96,7 +97,7 @@ class SolveLog:
     skipped: int = 0
 
     def record(self, res: FilterResult) -> None:
-        if res.status == NOMINAL_SAFE:
+        if res.status in (NOMINAL_SAFE, FILTER_OFF):
             self.skipped += 1
         else:
             self.solve_us.append(res.solve_us)
@@ -490,6 +491,25 @@ class SafetyFilter:
         ok = margin >= 0.0
         ok |= ~active
         return bool(ok.all()) and bool(np.isfinite(margin).all())
+
+    def unfiltered(self, u_nom: np.ndarray, rows_at: Callable[[np.ndarray], tuple]) -> FilterResult:
+        """The safety layer switched off: the box-clipped nominal input, no QP; the barrier
+        rows are evaluated there only for the diagnostics (h, min h)."""
+        u_ref = np.minimum(np.maximum(u_nom, self._u_lo), self._u_hi)
+        h, _, _, active = rows_at(u_ref)
+        return FilterResult(
+            u=u_ref.copy(),
+            u_qp=u_ref.copy(),
+            slack=np.zeros(self.nr),
+            gamma=np.zeros(0),  # no gamma was used (empty, not NaN: infos compare equal)
+            status=FILTER_OFF,
+            iterations=0,
+            solve_us=0.0,
+            infeasible=False,
+            fallback=False,
+            h=h * active,
+            active=np.asarray(active, dtype=bool).copy(),
+        )
 
     def _nominal_result(self, u_ref: np.ndarray, rows: tuple, gamma: np.ndarray) -> FilterResult:
         h, _, _, active = rows

@@ -264,6 +264,12 @@ class AgentSafety(Strict):
     """Which barriers an agent enforces, and with which parameters."""
 
     barriers: list[str] = Field(default_factory=list, description="Names from safety.barriers.")
+    filter: bool = Field(
+        True,
+        description="Ego only. false: no safety layer, the nominal input is applied as it is "
+        "(the safe-RL baselines' setting; the action has no gamma head). The barriers are "
+        "still evaluated and reported (info['h'], min_h); qp_status reads 'filter off'.",
+    )
     gamma: float | None = Field(
         None, gt=0, le=1, description="Fixed gamma for a non-ego agent (notes 2.3: 0.8)."
     )
