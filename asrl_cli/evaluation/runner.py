@@ -80,7 +80,9 @@ def attach_policy(env: gym.Env, path, deterministic: bool = True):
 
     policy = LoadedPolicy.load(path)
     env = policy.wrap_env(env)
-    policy.check_spaces(env.observation_space, env.action_space)
+    policy.check_spaces(
+        env.observation_space, env.action_space, getattr(env.unwrapped, "action_heads", None)
+    )
     return env, PolicyController(policy, deterministic=deterministic)
 
 

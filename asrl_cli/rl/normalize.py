@@ -97,31 +97,107 @@ class ObsNormalizer:
     :param obs_dim: size of the (frame-stacked) observation vector.
     :param clip: symmetric clip of the normalised observation.
     :param eps: added to the variance.
+    :param raw_tail: the last ``raw_tail`` features pass through unnormalised (PPO-Saute's
+        budget, which OmniSafe appends after its observation normaliser).
+    :param frozen: identity map that never learns statistics (the off-policy baselines,
+        whose observations OmniSafe does not normalise).
     """
 
-    def __init__(self, obs_dim: int, clip: float = 10.0, eps: float = 1e-8) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        clip: float = 10.0,
+        eps: float = 1e-8,
+        raw_tail: int = 0,
+        frozen: bool = False,
+    ) -> None:
         self.rms = RunningMeanStd((obs_dim,))
         self.clip = float(clip)
         self.eps = float(eps)
+        self.raw_tail = int(raw_tail)
+        self.frozen = bool(frozen)
 
     def __call__(self, obs: np.ndarray, update: bool = False) -> np.ndarray:
         """Normalise a batch (B, obs_dim) to float32; ``update=True`` first merges it into the
         statistics (training rollouts only; evaluation and inference keep them frozen)."""
+        if self.frozen:
+            return np.asarray(obs, dtype=np.float32)
         obs = np.asarray(obs, dtype=np.float64)
         if update:
             self.rms.update(obs.reshape(-1, self.rms.mean.shape[0]))
         out = (obs - self.rms.mean) / np.sqrt(self.rms.var + self.eps)
-        return np.clip(out, -self.clip, self.clip).astype(np.float32)
+        out = np.clip(out, -self.clip, self.clip).astype(np.float32)
+        if self.raw_tail:
+            out[..., -self.raw_tail :] = obs[..., -self.raw_tail :]
+        return out
 
     def state_dict(self) -> dict[str, Any]:
-        """``{"mean", "var", "count"}`` float64 tensors plus the clip/eps used."""
-        return {**self.rms.state_dict(), "clip": self.clip, "eps": self.eps}
+        """``{"mean", "var", "count"}`` float64 tensors plus the clip/eps used (and, when
+        set, ``raw_tail`` / ``frozen``)."""
+        out: dict[str, Any] = {**self.rms.state_dict(), "clip": self.clip, "eps": self.eps}
+        if self.raw_tail:
+            out["raw_tail"] = self.raw_tail
+        if self.frozen:
+            out["frozen"] = True
+        return out
 
     def load_state_dict(self, data: dict[str, Any]) -> None:
         """Restore from ``state_dict`` output."""
         self.rms.load_state_dict(data)
         self.clip = float(data.get("clip", self.clip))
         self.eps = float(data.get("eps", self.eps))
+        self.raw_tail = int(data.get("raw_tail", self.raw_tail))
+        self.frozen = bool(data.get("frozen", self.frozen))
+
+
+class StepNormalizer:
+    """OmniSafe's running ``Normalizer`` for per-step rewards or costs (its RewardNormalize /
+    CostNormalize wrappers): each vector-env step's values are merged into the statistics,
+    then returned as ``clip((x - mean) / max(std, 0.01), -clip, clip)`` with the unbiased std;
+    the very first sample is returned as it is.
+
+    :param clip: symmetric clip (OmniSafe's wrappers: 5).
+    """
+
+    def __init__(self, clip: float = 5.0) -> None:
+        self.clip = float(clip)
+        self.count = 0
+        self.mean = 0.0
+        self.sumsq = 0.0
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        """Merge one step's values (N,) and return them normalised (float64)."""
+        x = np.asarray(values, dtype=np.float64).reshape(-1)
+        n = x.shape[0]
+        if n == 0:
+            return x
+        batch_mean = float(x.mean())
+        batch_sumsq = float(((x - batch_mean) ** 2).sum())
+        if self.count == 0:
+            self.mean, self.sumsq, self.count = batch_mean, batch_sumsq, n
+        else:
+            total = self.count + n
+            delta = batch_mean - self.mean
+            self.mean += delta * n / total
+            self.sumsq += batch_sumsq + delta**2 * self.count * n / total
+            self.count = total
+        if self.count <= 1:
+            return x
+        std = max(float(np.sqrt(self.sumsq / (self.count - 1))), 1e-2)
+        return np.clip((x - self.mean) / std, -self.clip, self.clip)
+
+    def normalize_rows(self, rows: np.ndarray) -> np.ndarray:
+        """A rollout ``(T, N)`` normalised step by step, in time order (what the wrapper would
+        have returned during the rollout: the values do not influence the actions)."""
+        rows = np.asarray(rows, dtype=np.float64)
+        return np.stack([self(row) for row in rows]) if rows.shape[0] else rows.copy()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"count": self.count, "mean": self.mean, "sumsq": self.sumsq, "clip": self.clip}
+
+    def load_state_dict(self, data: dict[str, Any]) -> None:
+        self.count, self.mean = int(data["count"]), float(data["mean"])
+        self.sumsq, self.clip = float(data["sumsq"]), float(data["clip"])
 
 
 class RewardScaler:

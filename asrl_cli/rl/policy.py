@@ -107,12 +107,19 @@ class LoadedPolicy:
         stacked = FrameStack(env, self.frame_stack)
         return algorithm_class(self.algorithm).wrap_env(stacked, self.config, False)
 
-    def check_spaces(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+    def check_spaces(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        action_heads: dict[str, int] | None = None,
+    ) -> None:
         """Raise ``SpaceMismatchError`` (a ``ValueError``) with an explanation if the spaces
         differ from the training ones in type, shape or bounds of the action space.
 
         :param observation_space: observation space of the (frame-stacked) env.
         :param action_space: action space of the env.
+        :param action_heads: the env's ``action_heads``, if known: a gamma head the policy
+            does not output (a baseline trained without the safety layer) is named.
         """
         problems: list[str] = []
         want_obs = self.card["observation_space"]
@@ -137,10 +144,20 @@ class LoadedPolicy:
             got_act = describe_space(action_space)
             if got_act["shape"] != list(want_act["shape"]):
                 heads = ", ".join(f"{k}={v}" for k, v in self.action_heads.items())
-                problems.append(
+                msg = (
                     f"action shape is {tuple(got_act['shape'])}, the policy outputs "
                     f"{tuple(want_act['shape'])} ({heads})"
                 )
+                env_gamma = (action_heads or {}).get("gamma", 0)
+                if env_gamma and not self.action_heads.get("gamma", 0):
+                    msg += (
+                        f"; the env's safety layer has a gamma head ({env_gamma} dims, adaptive "
+                        f"gamma) that this {self.algorithm} policy, trained without a safety "
+                        "layer, does not output: evaluate it on the scenario without the filter "
+                        "(agents.ego.safety.filter: false), or shield it with a fixed gamma "
+                        "(--set safety.class_k.gamma=fixed --set safety.class_k.value=G)"
+                    )
+                problems.append(msg)
             elif not (
                 np.allclose(got_act["low"], want_act["low"])
                 and np.allclose(got_act["high"], want_act["high"])
