@@ -269,7 +269,13 @@ def test_saute_policy_round_trip_adds_the_budget_feature(tmp_path: Path) -> None
     assert replay["return_mean"] == best.card["eval"]["return_mean"]
 
 
-def test_baseline_policy_on_an_adaptive_gamma_scenario_is_refused(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", ["ppo_lag", "td3_lag"])
+def test_baseline_policy_on_an_adaptive_gamma_scenario_is_refused(
+    name: str, tmp_path: Path
+) -> None:
+    """Trained with `asrl train ... --set training.algorithm.name=...` (rollout_workers stays
+    the scenario's auto: off-policy collects in the trainer's process), a baseline's policy file
+    is evaluated by `asrl eval --policy` on its own scenario and refused on the ASRL one."""
     runner = CliRunner()
     runs = tmp_path / "runs"
     result = runner.invoke(
@@ -277,21 +283,21 @@ def test_baseline_policy_on_an_adaptive_gamma_scenario_is_refused(tmp_path: Path
         [
             "train", "navigation_e2e_nofilter", "--steps", "64", "--seed", "0", "--runs",
             str(runs), "--no-progress",
-            "--set", "training.num_envs=1", "--set", "training.rollout_workers=0",
-            "--set", "training.eval_episodes=0", "--set", "training.algorithm.name=ppo_lag",
+            "--set", "training.num_envs=1", "--set", "training.eval_episodes=0",
+            "--set", f"training.algorithm.name={name}",
             "--set", "training.algorithm.steps_per_epoch=64",
         ],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     (run,) = runs.iterdir()
     policy = run / "checkpoints" / "last.pt"
-    assert LoadedPolicy.load(policy).algorithm == "ppo_lag"
+    assert LoadedPolicy.load(policy).algorithm == name
     refused = runner.invoke(
         app, ["eval", "--policy", str(policy), "--scenario", "navigation_e2e", "--episodes", "1"]
     )
     assert refused.exit_code == 2
     message = " ".join(refused.output.split())
-    assert "gamma head" in message and "ppo_lag" in message
+    assert "gamma head" in message and name in message
     ok = runner.invoke(
         app, ["eval", "--policy", str(policy), "--scenario", "navigation_e2e_nofilter",
               "--episodes", "1"],

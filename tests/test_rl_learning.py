@@ -28,7 +28,29 @@ CASES: dict[str, dict[str, Any]] = {
     "ppo_saute": {"algorithm": ON_POLICY, "make_env": make_terminating_speed_toy},
     "cpo": {"algorithm": {"steps_per_epoch": 256}},
 }
-CONSTRAINED = ("ppo_lag", "cppo_pid", "ipo", "cpo")
+# Off-policy: the authors' update rules on a toy-sized problem ([64, 64] nets with LR 1e-3,
+# batch 64, short warm-ups). Two settings differ from their defaults: raw costs (OmniSafe's
+# standardised cost is negative on every safe step, so the cost critic rewards long episodes
+# and the toy's fastest policy, which finishes early, looks costly) and a lambda learning rate
+# of 0.003 for its per-step updates (with 0.05, lambda swings between 0 and ~10 within an epoch
+# here). Even so lambda oscillates: seed 0 ends at return 0.85 / 0.87 (TD3 / DDPG), cost 0;
+# seed 1 of TD3-Lag ends over-cautious at 0.25, so the budget is not a margin for every seed.
+OFF_POLICY = {
+    "steps_per_epoch": 256,
+    "actor_hidden": (64, 64),
+    "critic_hidden": (64, 64),
+    "batch_size": 64,
+    "buffer_size": 20_000,
+    "start_learning_steps": 1000,
+    "warmup_epochs": 4,
+    "lambda_lr": 0.003,
+    "cost_normalize": False,
+    "actor_lr": 1e-3,
+    "critic_lr": 1e-3,
+}
+CASES["ddpg_lag"] = {"algorithm": OFF_POLICY}
+CASES["td3_lag"] = {"algorithm": OFF_POLICY}
+CONSTRAINED = ("ppo_lag", "cppo_pid", "ipo", "cpo", "ddpg_lag", "td3_lag")
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -15,7 +15,7 @@ from asrl_cli.rl.algorithms.base import Algorithm, Iteration, OnPolicyAlgorithm,
 ALGORITHMS: dict[str, type] = {}
 """name -> algorithm class (filled by ``register`` when the modules below are imported)."""
 
-_MODULES = ("asrl", "ppo_lag", "cppo_pid", "ipo", "ppo_saute", "cpo")
+_MODULES = ("asrl", "ppo_lag", "cppo_pid", "ipo", "ppo_saute", "cpo", "ddpg_lag", "td3_lag")
 
 
 def register(cls: type) -> type:
