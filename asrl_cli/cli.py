@@ -431,6 +431,61 @@ def train(
     console.print(f"policy: {result.best_checkpoint or result.last_checkpoint}")
 
 
+@app.command(name="train-grid")
+@user_errors
+def train_grid(
+    scenarios: Annotated[list[str], typer.Argument(help="Scenario files or shipped names.")],
+    algorithms: Annotated[
+        str, typer.Option(help="Comma-separated training.algorithm.name values.")
+    ] = "asrl",
+    seeds: Annotated[str, typer.Option(help="Comma-separated seeds.")] = "0",
+    out: Annotated[
+        Path, typer.Option(help="Grid directory (OUT/<scenario>/<algo>/s<seed>).")
+    ] = Path("runs/train_grid"),
+    steps: Annotated[int | None, typer.Option(help="training.total_steps of every run.")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Runs at once (one process each).")] = 1,
+    backend: BackendOption = Backend.local,
+    set_: SetOption = None,
+) -> None:
+    """Train algorithms x seeds x scenarios as resumable cells: a finished run is not rerun,
+    an interrupted one resumes from its checkpoint."""
+    from asrl_cli.rl.train_grid import TrainCellsFailed, build_cells, run_train_grid
+
+    _check_backend(backend)
+    names = [a.strip() for a in algorithms.split(",") if a.strip()]
+    try:
+        seed_list = [int(x) for x in seeds.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds {seeds!r}: expected integers, e.g. 0,1,2") from None
+    cells = build_cells(scenarios, names, seed_list, list(set_ or []), steps)
+    table = Table(title=f"train-grid {out}")
+    for col in ("scenario", "algorithm", "seed", "steps", "best return", "best cost", "run"):
+        table.add_column(col, justify="right" if col in ("seed", "steps") else "left")
+
+    def on_cell(result) -> None:
+        state = "trained" if result.ran else "already done"
+        console.print(f"{state}: {result.run_dir} ({result.done.get('steps')} steps)")
+
+    try:
+        results = run_train_grid(cells, out, workers, backend.value, on_cell)
+    except TrainCellsFailed as exc:
+        for path, text in exc.failures:
+            report(f"error: {path}: {text.splitlines()[0]}")
+        raise typer.Exit(1) from None
+    for r in results:
+        best = r.done.get("best_eval") or {}
+        table.add_row(
+            r.cell.scenario,
+            r.cell.algorithm,
+            str(r.cell.seed),
+            str(r.done.get("steps")),
+            f"{best.get('return_mean', float('nan')):.3f}",
+            f"{best.get('cost_mean', float('nan')):.3f}",
+            str(r.run_dir),
+        )
+    console.print(table)
+
+
 @app.command()
 @user_errors
 def ship(

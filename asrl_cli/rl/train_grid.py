@@ -1,0 +1,290 @@
+"""`asrl train-grid`: algorithms x seeds x scenarios as resumable training cells.
+
+A cell is one training run: a scenario (name or path, with the grid's ``--set`` overrides), an
+algorithm (``training.algorithm.name``) and a seed. Its run directory is
+``OUT/<scenario name>/<algorithm>/s<seed>/``, a normal run directory (config.json,
+progress.csv, training_episodes.csv, checkpoints/, scenario.yaml), so `asrl plot`, `asrl
+report`, `asrl eval --policy` and `asrl train --resume` all work on it.
+
+Resumable, like `asrl grid`: a finished cell (``done.json``) is never rerun; a cell with a
+``checkpoints/resume.pt`` continues from it (a killed grid loses at most the update in flight of
+each running cell); a cell with neither starts over. A cell directory that holds a run of a
+different scenario text (other overrides, an edited file) is refused, so results are not mixed.
+
+Each cell runs in its own process (``spawn``, one per run, on the local pool or as a Ray task
+of one CPU), with ``training.rollout_workers=0`` unless the grid's overrides set it: the grid
+is the parallelism, and a run's results then do not depend on how many cells run at once.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from asrl_cli.child_process import die_with_parent
+from asrl_cli.rl.checkpoint import atomic_write_text
+
+DONE = "done.json"
+
+
+@dataclass
+class TrainCell:
+    """One training run of the grid.
+
+    :param scenario: scenario file or shipped name.
+    :param algorithm: ``training.algorithm.name``.
+    :param seed: ``training.seed``.
+    :param overrides: the grid's ``--set`` overrides (applied before the algorithm and seed).
+    :param steps: ``training.total_steps``, or None for the scenario's.
+    """
+
+    scenario: str
+    algorithm: str
+    seed: int
+    overrides: list[str] = field(default_factory=list)
+    steps: int | None = None
+
+    def all_overrides(self) -> list[str]:
+        out = list(self.overrides)
+        if not any(o.split("=", 1)[0].strip() == "training.rollout_workers" for o in out):
+            out.append("training.rollout_workers=0")
+        out += [f"training.algorithm.name={self.algorithm}", f"training.seed={self.seed}"]
+        if self.steps is not None:
+            out.append(f"training.total_steps={self.steps}")
+        return out
+
+
+@dataclass
+class TrainCellResult:
+    cell: TrainCell
+    run_dir: Path
+    ran: bool  # False: finished in an earlier call
+    done: dict[str, Any]
+
+
+def cell_run_dir(out: Path, cell: TrainCell, scenario_name: str) -> Path:
+    return Path(out) / scenario_name / cell.algorithm / f"s{cell.seed}"
+
+
+def run_training_cell(cell: TrainCell, run_dir: str, parent_pid: int | None = None) -> str | None:
+    """Bring one cell up to date in this process; its failure as text (None: done)."""
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
+    try:
+        _run_cell(cell, Path(run_dir))
+    except Exception as exc:
+        return f"{type(exc).__name__}: {exc}\n\n{traceback.format_exc()}"
+    return None
+
+
+def _run_cell(cell: TrainCell, run: Path) -> None:
+    from asrl_cli.envs.factory import compile_file
+    from asrl_cli.rl import session
+    from asrl_cli.rl.trainer import train
+
+    if (run / DONE).is_file():
+        return
+    compiled = compile_file(cell.scenario, cell.all_overrides())
+    resolved = run / session.RESOLVED
+    _check_same_scenario(run, compiled.loaded.text)
+    run.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(compiled.loaded.text, resolved)
+    resume = (run / "checkpoints" / "resume.pt").is_file()
+    config = None if resume else compiled.spec.training
+    if not resume and (run / "config.json").exists():
+        (run / "config.json").unlink()  # killed before its first update: start over
+    result = train(
+        session.ScenarioEnvs(resolved),
+        config,
+        run,
+        scenario_text=compiled.loaded.text,
+        resume=resume,
+        progress=False,
+    )
+    done = {
+        "cell": asdict(cell),
+        "updates": result.updates,
+        "steps": result.global_step,
+        "wall_s": result.wall_s,
+        "final_lambda": result.final_lambda,
+        "best_eval": result.best_eval,
+        "last_eval": result.last_eval,
+    }
+    atomic_write_text(json.dumps(done, indent=2) + "\n", run / DONE)
+
+
+class TrainCellsFailed(RuntimeError):
+    """Some cells raised; the rest are saved. Each traceback is in ``<run dir>/error.txt``."""
+
+    def __init__(self, failures: list[tuple[Path, str]]):
+        self.failures = failures
+        first, text = failures[0]
+        super().__init__(
+            f"{len(failures)} cell(s) failed; the first, {first}: {text.splitlines()[0]}"
+        )
+
+
+def build_cells(
+    scenarios: Sequence[str],
+    algorithms: Sequence[str],
+    seeds: Sequence[int],
+    overrides: Sequence[str] = (),
+    steps: int | None = None,
+) -> list[TrainCell]:
+    """Every (scenario, algorithm, seed), in that nesting order; checks the names first."""
+    from asrl_cli.scenario.algorithms import ALGORITHM_NAMES
+
+    unknown = [a for a in algorithms if a not in ALGORITHM_NAMES]
+    if unknown:
+        raise ValueError(
+            f"unknown algorithm(s) {', '.join(unknown)}; known: {', '.join(ALGORITHM_NAMES)}"
+        )
+    if not algorithms or not seeds or not scenarios:
+        raise ValueError("give at least one scenario, algorithm and seed")
+    return [
+        TrainCell(s, a, int(seed), list(overrides), steps)
+        for s in scenarios
+        for a in algorithms
+        for seed in seeds
+    ]
+
+
+def run_train_grid(
+    cells: Sequence[TrainCell],
+    out: Path,
+    workers: int = 1,
+    backend: str = "local",
+    on_cell: Callable[[TrainCellResult], None] | None = None,
+) -> list[TrainCellResult]:
+    """Run every unfinished cell (see the module docstring); results in cell order.
+
+    :param cells: from ``build_cells``.
+    :param out: the grid directory.
+    :param workers: cells at once (local processes, or the CPUs of a local Ray instance).
+    :param backend: ``local`` or ``ray`` (``RAY_ADDRESS`` for a cluster).
+    :param on_cell: called as each cell finishes (or is found finished).
+    :raises TrainCellsFailed: after the others finished, if some cells raised.
+    """
+    from asrl_cli.evaluation.backends import Backend
+    from asrl_cli.scenario.registry import load_scenario
+
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    out = Path(out)
+    dirs: list[Path] = []
+    for cell in cells:  # every scenario and override checked before anything runs
+        loaded = load_scenario(cell.scenario, cell.all_overrides())
+        run = cell_run_dir(out, cell, loaded.spec.name)
+        _check_same_scenario(run, loaded.text)
+        dirs.append(run)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(
+        json.dumps(
+            {"cells": [{**asdict(c), "run_dir": str(d)} for c, d in zip(cells, dirs, strict=True)]},
+            indent=2,
+        )
+        + "\n",
+        out / "train_grid.json",
+    )
+    todo = [i for i, d in enumerate(dirs) if not (d / DONE).is_file()]
+    ran = set(todo)
+    results: dict[int, TrainCellResult] = {}
+    failures: list[tuple[Path, str]] = []
+
+    def finished(i: int, error: str | None) -> None:
+        if error is not None:
+            failures.append((dirs[i], error))
+            dirs[i].mkdir(parents=True, exist_ok=True)
+            (dirs[i] / "error.txt").write_text(error)
+            return
+        (dirs[i] / "error.txt").unlink(missing_ok=True)
+        result = TrainCellResult(cells[i], dirs[i], i in ran, _read_done(dirs[i]))
+        results[i] = result
+        if on_cell is not None:
+            on_cell(result)
+
+    for i in range(len(dirs)):
+        if i not in ran:
+            finished(i, None)
+    if Backend(backend) is Backend.ray and todo:
+        from asrl_cli.evaluation.backends import run_tasks
+
+        calls = [(cells[i], str(dirs[i].absolute()), None) for i in todo]
+
+        def done(k: int, value: Any, error: BaseException | None) -> None:
+            finished(todo[k], f"{type(error).__name__}: {error}" if error else value)
+
+        run_tasks(run_training_cell, calls, workers, done)
+    elif workers == 1 and todo:
+        # in this process, as `asrl train` runs (its own process is the one per run)
+        for i in todo:
+            finished(i, run_training_cell(cells[i], str(dirs[i])))
+    elif todo:
+        _run_pool(cells, dirs, todo, workers, finished)
+    if failures:
+        raise TrainCellsFailed(failures)
+    return [results[i] for i in range(len(cells))]
+
+
+def _run_pool(cells, dirs, todo, workers, finished) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    # one process per run: a worker is replaced after each cell (torch and casadi state of one
+    # run never reach the next)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                               max_tasks_per_child=1)  # fmt: skip
+    try:
+        futures: dict[Future, int] = {
+            pool.submit(run_training_cell, cells[i], str(dirs[i]), os.getpid()): i for i in todo
+        }
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for future in done:
+                exc = future.exception()
+                finished(
+                    futures[future], f"{type(exc).__name__}: {exc}" if exc else future.result()
+                )
+    except BaseException:  # Ctrl-C: end the running cells now; their last updates are saved
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=5)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _check_same_scenario(run: Path, text: str) -> None:
+    """Refuse a cell directory that holds a run of another scenario text."""
+    from asrl_cli.rl.session import RESOLVED
+
+    resolved = run / RESOLVED
+    if resolved.is_file() and resolved.read_text() != text:
+        raise ValueError(
+            f"{run} holds a run of another scenario text (other --set overrides or an edited "
+            "scenario); give train-grid another --out or remove that directory"
+        )
+
+
+def _read_done(run: Path) -> dict[str, Any]:
+    return json.loads((run / DONE).read_text())
+
+
+__all__ = [
+    "DONE",
+    "TrainCell",
+    "TrainCellResult",
+    "TrainCellsFailed",
+    "build_cells",
+    "cell_run_dir",
+    "run_train_grid",
+    "run_training_cell",
+]

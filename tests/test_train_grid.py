@@ -1,0 +1,116 @@
+"""`asrl train-grid`: cells of (scenario, algorithm, seed) that run once, resume when cut off,
+and give the same runs on one worker and on two."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from asrl_cli.cli import app
+
+TIMING = {"wall_s", "sps", "rollout_s", "env_s", "update_s"}
+TINY = [
+    "--set", "training.num_envs=1",
+    "--set", "training.algorithm.steps_per_epoch=64",
+    "--set", "training.algorithm.update_iters=2",
+    "--set", "training.eval_episodes=1",
+    "--set", "training.eval_every_updates=1",
+]  # fmt: skip
+
+
+def _grid(out: Path, workers: int) -> None:
+    result = CliRunner().invoke(
+        app,
+        [
+            "train-grid", "navigation_e2e_nofilter", "--algorithms", "ppo_lag", "--seeds", "0,1",
+            "--steps", "128", "--workers", str(workers), "--out", str(out), *TINY,
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+
+
+def _values(run: Path) -> list[dict[str, str]]:
+    with open(run / "progress.csv", newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+def test_train_grid_cells_run_once_resume_and_match_across_workers(tmp_path: Path) -> None:
+    one, two = tmp_path / "one", tmp_path / "two"
+    _grid(one, workers=1)
+    runs = [one / "navigation_e2e_nofilter" / "ppo_lag" / f"s{s}" for s in (0, 1)]
+    for run in runs:
+        assert (run / "done.json").is_file() and (run / "checkpoints" / "best.pt").is_file()
+        assert (run / "training_episodes.csv").is_file()
+        config = json.loads((run / "config.json").read_text())
+        assert config["algorithm"]["name"] == "ppo_lag" and config["rollout_workers"] == 0
+    assert _values(runs[0]) != _values(runs[1])  # two seeds
+
+    _grid(two, workers=2)
+    for run in runs:
+        twin = two / run.relative_to(one)
+        assert _values(run) == _values(twin)  # the same run whichever pool ran it
+
+    # a finished grid runs nothing again
+    stamp = (runs[0] / "progress.csv").stat().st_mtime_ns
+    _grid(one, workers=1)
+    assert (runs[0] / "progress.csv").stat().st_mtime_ns == stamp
+
+    # another scenario text for the same cell directories is refused before anything runs
+    result = CliRunner().invoke(
+        app,
+        [
+            "train-grid", "navigation_e2e_nofilter", "--algorithms", "ppo_lag", "--seeds", "0",
+            "--steps", "128", "--out", str(one), *TINY, "--set", "world.n_agents=3",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 2 and "another scenario text" in result.output
+
+
+@pytest.mark.slow
+def test_a_killed_grid_resumes_its_cells(tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    command = [
+        sys.executable, "-m", "asrl_cli.cli", "train-grid", "navigation_e2e_nofilter",
+        "--algorithms", "ppo_lag", "--seeds", "0", "--steps", "320", "--out", str(out), *TINY,
+    ]  # fmt: skip
+    run = out / "navigation_e2e_nofilter" / "ppo_lag" / "s0"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (run / "progress.csv").is_file() and len(_values(run)) >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the grid ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    with open(run / "progress.csv", newline="") as f:
+        first_wall = next(csv.DictReader(f))["wall_s"]
+    assert not (run / "done.json").exists()
+    _grid_steps(out, 320)
+    assert (run / "done.json").is_file()
+    assert [r["update"] for r in _values(run)] == ["1", "2", "3", "4", "5"]
+    with open(run / "progress.csv", newline="") as f:
+        assert next(csv.DictReader(f))["wall_s"] == first_wall  # resumed, not started over
+
+
+def _grid_steps(out: Path, steps: int) -> None:
+    result = CliRunner().invoke(
+        app,
+        [
+            "train-grid", "navigation_e2e_nofilter", "--algorithms", "ppo_lag", "--seeds", "0",
+            "--steps", str(steps), "--out", str(out), *TINY,
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
