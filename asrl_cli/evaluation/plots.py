@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -40,8 +41,14 @@ def _group(runs: list[Path]) -> dict[str, list[Path]]:
     for run in runs:
         config = run / "config.json"
         label = run.name.rsplit("-", 3)[0] if run.name.count("-") >= 3 else run.name
+        if (run / "done.json").is_file() or re.fullmatch(r"s\d+", run.name):
+            label = f"{run.parent.parent.name} {run.parent.name}"  # train-grid: scenario/algo/sN
         if config.is_file():
-            label = json.loads(config.read_text()).get("extra", {}).get("label", label)
+            data = json.loads(config.read_text())
+            algorithm = data.get("algorithm", {}).get("name", "asrl")
+            if algorithm != "asrl" and algorithm not in label:
+                label = f"{label} {algorithm}"
+            label = data.get("extra", {}).get("label", label)
         groups[label].append(run)
     return groups
 
@@ -67,7 +74,7 @@ def plot_runs(runs: list[Path], out: Path, cost_limit: float | None = None) -> P
         n = min(len(d["steps"]) for d in data)
         steps = data[0]["steps"][:n]
         for ax, (key, title) in zip(axes.flat, PANELS, strict=True):
-            values = np.stack([d[key][:n] for d in data])
+            values = np.stack([d.get(key, np.full(n, np.nan))[:n] for d in data])
             mean = values.mean(axis=0)
             runs_txt = f"{len(data)} run{'s' * (len(data) > 1)}"
             (line,) = ax.plot(

@@ -29,11 +29,13 @@ def detect(directory: Path) -> str:
             return kind
     if (directory / "progress.csv").is_file():
         return "run"
+    if (directory / "train_grid.json").is_file():
+        return "train_grid"
     if (directory / "summary.json").is_file():
         return "eval"
     raise FileNotFoundError(
-        f"{directory}: not a grid (results.csv), sweep (sweep.csv), training run (progress.csv) "
-        "or evaluation (summary.json) directory"
+        f"{directory}: not a grid (results.csv), sweep (sweep.csv), training run (progress.csv), "
+        "train-grid (train_grid.json) or evaluation (summary.json) directory"
     )
 
 
@@ -89,6 +91,9 @@ def build_report(directories: list[Path], out: Path) -> Path:
     lines = ["# asrl report", "", "Sources: " + ", ".join(f"`{d}`" for d in directories), ""]
     runs = [d for d, k in kinds if k == "run"]
     for directory, kind in kinds:
+        if kind == "train_grid":
+            runs += _grid_runs(directory)
+    for directory, kind in kinds:
         if kind in KINDS:
             lines += _results_section(directory, kind, out, _slug(directory, taken))
         elif kind == "eval":
@@ -106,6 +111,47 @@ def build_report(directories: list[Path], out: Path) -> Path:
             "Runs: " + ", ".join(f"`{r}`" for r in runs),
             "",
         ]
+    compared = [r for r in runs if (r / "training_episodes.csv").is_file()]
+    if compared:
+        lines += _comparison_section(compared, out)
     index = out / "index.md"
     index.write_text("\n".join(lines))
     return index
+
+
+def _grid_runs(directory: Path) -> list[Path]:
+    """The run directories of a train-grid that have at least one update."""
+    cells = json.loads((directory / "train_grid.json").read_text())["cells"]
+    runs = [directory / cell["run_dir"] for cell in cells]  # relative to the grid directory
+    return [run for run in runs if (run / "progress.csv").is_file()]
+
+
+def _comparison_section(runs: list[Path], out: Path) -> list[str]:
+    from asrl_cli.evaluation.comparison import WINDOW, plot_comparison
+
+    figure, rows = plot_comparison(runs, out / "comparison.png")
+    header = ["domain", "algorithm", "seeds", "env steps", "return", "cost", "cumulative cost"]
+    table = [
+        [
+            r["domain"],
+            r["algorithm"],
+            str(r["seeds"]),
+            f"{r['steps']:,}",
+            f"{r['return']:.3f}",
+            f"{r['cost']:.3f}",
+            f"{r['total_cost']:.0f}",
+        ]
+        for r in rows
+    ]
+    return [
+        "## Safe-RL comparison (training curves)",
+        "",
+        f"Moving average over the last {WINDOW} training episodes (training_episodes.csv), mean "
+        "over seeds with a min-max band; cost = violation probability, cumulative cost = "
+        "episodes with a violation so far. The table is at the last step every seed reached.",
+        "",
+        f"![comparison]({figure.name})",
+        "",
+        *markdown_table(header, table),
+        "",
+    ]

@@ -187,7 +187,12 @@ def run_train_grid(
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(
         json.dumps(
-            {"cells": [{**asdict(c), "run_dir": str(d)} for c, d in zip(cells, dirs, strict=True)]},
+            {
+                "cells": [
+                    {**asdict(c), "run_dir": str(d.relative_to(out))}
+                    for c, d in zip(cells, dirs, strict=True)
+                ]
+            },
             indent=2,
         )
         + "\n",
