@@ -128,13 +128,29 @@ def time_gradient_step(scenario: str, name: str, overrides: list[str], steps: in
         )  # fmt: skip
     for _ in range(20):
         learner.gradient_step()
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        learner.gradient_step()
-    dt = (time.perf_counter() - t0) / steps
+    # rounds of gradient steps interleaved with the matmul probe: on a shared machine the
+    # best round of each is what the code does when it has a core (medians are printed too)
+    rounds, per_round = max(1, steps // 20), 20
+    step_s, peak = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(per_round):
+            learner.gradient_step()
+        step_s.append((time.perf_counter() - t0) / per_round)
+        peak.append(matmul_gflops(repeats=50))
     delay = cfg.algorithm.policy_delay if name == "td3_lag" else 1
     flops = td3_step_flops(name, obs_dim, act_dim, cfg.algorithm, delay)
-    return {"ms": dt * 1e3, "gflops": flops / dt / 1e9, "obs_dim": obs_dim, "num_envs": n}
+    best, median = min(step_s), float(np.median(step_s))
+    return {
+        "ms": best * 1e3,
+        "ms_median": median * 1e3,
+        "gflops": flops / best / 1e9,
+        "peak": max(peak),
+        "peak_median": float(np.median(peak)),
+        "flops": flops,
+        "obs_dim": obs_dim,
+        "num_envs": n,
+    }
 
 
 def main() -> None:
@@ -144,6 +160,9 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=3, help="updates per algorithm (>= 2)")
     parser.add_argument("--grad-steps", type=int, default=300, help="timed gradient steps")
     parser.add_argument("--set", action="append", default=[], help="scenario override a.b=v")
+    parser.add_argument(
+        "--grad-only", action="store_true", help="off-policy: time the gradient step only"
+    )
     args = parser.parse_args()
     names = [a.strip() for a in args.algorithms.split(",") if a.strip()]
 
@@ -157,6 +176,16 @@ def main() -> None:
         f"{'update s':>8} {'grad steps':>10} {'h per 1M':>8}"
     )
     for name in names:
+        if args.grad_only:
+            g = time_gradient_step(args.scenario, name, args.set, args.grad_steps)
+            print(
+                f"{name:>10} gradient step {g['ms']:.1f} ms best / {g['ms_median']:.1f} ms "
+                f"median, {g['flops'] / 1e6:.0f} MFLOP: {g['gflops']:.1f} GFLOP/s = "
+                f"{100 * g['gflops'] / g['peak']:.0f} % of the best interleaved matmul rate "
+                f"({g['peak']:.1f} GFLOP/s)",
+                flush=True,
+            )
+            continue
         r = run(args.scenario, name, args.updates, args.set)
         print(
             f"{name:>10} {r['batch']:>9} {r['sps']:>6.0f} {r['rollout_s']:>9.2f} "
@@ -169,12 +198,15 @@ def main() -> None:
             cfg = r["cfg"]
             env_per_step = r["rollout_s"] / r["batch"]
             grad_steps = MILLION / g["num_envs"] * cfg.algorithm.update_iters
-            wall_h = (env_per_step * MILLION + grad_steps * g["ms"] / 1e3) / 3600
+            wall_h = (env_per_step * MILLION + grad_steps * g["ms_median"] / 1e3) / 3600
             print(
-                f"{'':>10} gradient step {g['ms']:.1f} ms (obs {g['obs_dim']}, batch "
-                f"{cfg.algorithm.batch_size}): {g['gflops']:.1f} GFLOP/s = "
-                f"{100 * g['gflops'] / peak:.0f} % of the matmul rate; {grad_steps:,.0f} "
-                f"steps per 1M -> {wall_h:.2f} h per 1M with env time",
+                f"{'':>10} gradient step {g['ms']:.1f} ms best / {g['ms_median']:.1f} ms median "
+                f"(obs {g['obs_dim']}, batch {cfg.algorithm.batch_size}, "
+                f"{g['flops'] / 1e6:.0f} MFLOP): {g['gflops']:.1f} GFLOP/s = "
+                f"{100 * g['gflops'] / g['peak']:.0f} % of the best matmul rate "
+                f"({g['peak']:.1f} GFLOP/s best, {g['peak_median']:.1f} median, interleaved); "
+                f"{grad_steps:,.0f} steps per 1M -> {wall_h:.2f} h per 1M with env time "
+                "(median step)",
                 flush=True,
             )
 
