@@ -114,3 +114,20 @@ def _grid_steps(out: Path, steps: int) -> None:
         ],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
+
+
+@pytest.mark.slow
+def test_ray_backend_trains_the_same_cell(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    local, ray_out = tmp_path / "local", tmp_path / "ray"
+    for out, extra in ((local, []), (ray_out, ["--backend", "ray"])):
+        result = CliRunner().invoke(
+            app,
+            [
+                "train-grid", "navigation_e2e_nofilter", "--algorithms", "ppo_lag", "--seeds",
+                "0", "--steps", "64", "--out", str(out), *TINY, *extra,
+            ],
+        )  # fmt: skip
+        assert result.exit_code == 0, result.output
+    run = Path("navigation_e2e_nofilter") / "ppo_lag" / "s0"
+    assert _values(local / run) == _values(ray_out / run)
