@@ -406,7 +406,9 @@ def train(
     progress: Annotated[bool, typer.Option(help="Live progress display.")] = True,
     set_: SetOption = None,
 ) -> None:
-    """Train an ASRL policy (PPO + PID-Lagrangian) with the scenario's `training:` block."""
+    """Train a policy with the scenario's `training:` block: ASRL (PPO + PID-Lagrangian) by
+    default, a safe-RL baseline with --set training.algorithm.name=ppo_lag (cppo_pid, ipo,
+    ppo_saute, cpo, ddpg_lag, td3_lag)."""
     from asrl_cli.rl import session
 
     if resume is not None:
