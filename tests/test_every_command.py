@@ -24,9 +24,9 @@ SHORT = {"navigation": ["world.timeout_steps=12"], "racing": ["world.timeout_s=1
 SWEEP_KEY = {"navigation": "world.timeout_steps=10,12", "racing": "world.timeout_s=0.8,1.0"}
 TINY_TRAINING = [
     "training.num_envs=1",
-    "training.steps_per_env=64",
-    "training.minibatches=2",
-    "training.epochs=1",
+    "training.algorithm.steps_per_env=64",
+    "training.algorithm.minibatches=2",
+    "training.algorithm.epochs=1",
     "training.eval_every_updates=1",
     "training.eval_episodes=1",
     "training.rollout_workers=0",

@@ -28,8 +28,8 @@ EVAL = ["eval", "--scenario", "navigation", "--gamma", "0.5", "--seed", "1"]
 TINY_TRAIN = [
     "--no-progress",
     *("--set", "training.num_envs=1", "--set", "training.rollout_workers=0"),
-    *("--set", "training.steps_per_env=64", "--set", "training.minibatches=1"),
-    *("--set", "training.epochs=1", "--set", "training.eval_every_updates=1000"),
+    *("--set", "training.algorithm.steps_per_env=64", "--set", "training.algorithm.minibatches=1"),
+    *("--set", "training.algorithm.epochs=1", "--set", "training.eval_every_updates=1000"),
     *("--set", "training.eval_episodes=1"),
 ]
 

@@ -69,12 +69,20 @@ def setup_controller(
 
     if policy is not None and (gamma is not None or od_cbf is not None):
         raise ValueError("a policy chooses its own gamma: give --policy or --gamma/--od-cbf")
-    overrides = [*overrides, *gamma_overrides(gamma, od_cbf)]
     if nominal is not None:
-        overrides.append(nominal_override(nominal))
+        overrides = [*overrides, nominal_override(nominal)]
+    unfiltered = not _ego_filter(scenario, overrides)
+    if unfiltered and (gamma is not None or od_cbf is not None):
+        raise ValueError(
+            "this scenario has no safety layer (agents.ego.safety.filter: false), so --gamma / "
+            "--od-cbf would do nothing; to shield a policy with a fixed-gamma filter, evaluate "
+            "it on the filtered scenario with --set safety.class_k.gamma=fixed --set "
+            "safety.class_k.value=G"
+        )
+    overrides = [*overrides, *gamma_overrides(gamma, od_cbf)]
     compiled = compile_file(scenario, overrides)
     class_k = compiled.spec.safety.class_k
-    if policy is None and class_k.gamma == "adaptive":
+    if policy is None and class_k.gamma == "adaptive" and not unfiltered:
         raise ValueError(ADAPTIVE_NEEDS_A_CONTROLLER)
     env = env_from_compiled(compiled, render_mode=render_mode)
     if policy is not None:
@@ -84,4 +92,13 @@ def setup_controller(
     else:
         controller = BuiltinController(env)
         label = builtin_label(class_k)
+        if unfiltered:
+            label = "built-in controller, no safety layer"
     return compiled, env, controller, label
+
+
+def _ego_filter(scenario: str, overrides: list[str]) -> bool:
+    """Whether the scenario's ego has its safety filter on (agents.ego.safety.filter)."""
+    from asrl_cli.scenario.registry import load_scenario
+
+    return bool(load_scenario(scenario, overrides).spec.agents.ego.safety.filter)

@@ -87,7 +87,9 @@ def attach_policy(env: gym.Env, path, deterministic: bool = True):
 
     policy = LoadedPolicy.load(path)
     env = policy.wrap_env(env)
-    policy.check_spaces(env.observation_space, env.action_space)
+    policy.check_spaces(
+        env.observation_space, env.action_space, getattr(env.unwrapped, "action_heads", None)
+    )
     return env, PolicyController(policy, deterministic=deterministic)
 
 
@@ -138,7 +140,8 @@ def run_episode(
         solves += info["qp_solves"]
         fallbacks += info["fallback"]
         interventions.append(info["intervention"])
-        gammas.append(float(np.mean(info["gamma"])))
+        gamma = info["gamma"]  # empty without a safety layer
+        gammas.append(float(np.mean(gamma)) if np.size(gamma) else float("nan"))
         min_h = min(min_h, info["h_min"])
     inner = env.unwrapped
     return EpisodeRecord(

@@ -22,11 +22,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from torch import nn
 
+from asrl_cli.rl.algorithms import algorithm_class
 from asrl_cli.rl.checkpoint import PolicyFileError, describe_space, load_policy_file
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.frame_stack import FrameStack
-from asrl_cli.rl.model import ActorCritic
 from asrl_cli.rl.normalize import ObsNormalizer
 
 
@@ -39,15 +40,23 @@ class LoadedPolicy:
 
     Build it with ``LoadedPolicy.load(path)``.
 
-    :param model: the actor-critic.
+    :param model: the policy network (the actor-critic; off-policy: the deterministic actor).
     :param normalizer: frozen observation normaliser.
     :param card: the training card (see ``asrl_cli.rl.checkpoint``).
+    :param config: the card's config, validated (default: read from the card).
     """
 
-    def __init__(self, model: ActorCritic, normalizer: ObsNormalizer, card: dict[str, Any]):
+    def __init__(
+        self,
+        model: nn.Module,
+        normalizer: ObsNormalizer,
+        card: dict[str, Any],
+        config: TrainConfig | None = None,
+    ):
         self.model = model.eval()
         self.normalizer = normalizer
         self.card = card
+        self.config = config if config is not None else TrainConfig.from_dict(card["config"])
 
     @classmethod
     def load(cls, path: str | Path) -> LoadedPolicy:
@@ -61,14 +70,15 @@ class LoadedPolicy:
         card = data["card"]
         try:
             config = TrainConfig.from_dict(card["config"])
+            algorithm = algorithm_class(config.algorithm.name)
             obs_dim = int(np.prod(card["observation_space"]["shape"]))
-            model = ActorCritic.from_config(obs_dim, card["action_heads"], config)
+            model = algorithm.build_network(config, obs_dim, card["action_heads"])
             model.load_state_dict(data["state_dict"], strict=True)
-            normalizer = ObsNormalizer(obs_dim, clip=config.obs_clip)
+            normalizer = algorithm.make_normalizer(config, obs_dim)
             normalizer.load_state_dict(data["obs_normalizer"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             raise PolicyFileError(f"{path}: policy does not match its card: {err}") from None
-        return cls(model, normalizer, card)
+        return cls(model, normalizer, card, config)
 
     # --- metadata ---
     @property
@@ -86,16 +96,30 @@ class LoadedPolicy:
         """Size of the frame-stacked observation the network takes."""
         return self.model.obs_dim
 
-    def wrap_env(self, env: gym.Env) -> gym.Env:
-        """Wrap an env with the frame stacking this policy was trained with."""
-        return FrameStack(env, self.frame_stack)
+    @property
+    def algorithm(self) -> str:
+        """The algorithm that trained it (``asrl`` for cards older than that choice)."""
+        return self.config.algorithm.name
 
-    def check_spaces(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+    def wrap_env(self, env: gym.Env) -> gym.Env:
+        """Wrap an env with the frame stacking this policy was trained with, and its
+        algorithm's observation wrapper if it has one (PPO-Saute's budget feature)."""
+        stacked = FrameStack(env, self.frame_stack)
+        return algorithm_class(self.algorithm).wrap_env(stacked, self.config, False)
+
+    def check_spaces(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        action_heads: dict[str, int] | None = None,
+    ) -> None:
         """Raise ``SpaceMismatchError`` (a ``ValueError``) with an explanation if the spaces
         differ from the training ones in type, shape or bounds of the action space.
 
         :param observation_space: observation space of the (frame-stacked) env.
         :param action_space: action space of the env.
+        :param action_heads: the env's ``action_heads``, if known: a gamma head the policy
+            does not output (a baseline trained without the safety layer) is named.
         """
         problems: list[str] = []
         want_obs = self.card["observation_space"]
@@ -120,10 +144,20 @@ class LoadedPolicy:
             got_act = describe_space(action_space)
             if got_act["shape"] != list(want_act["shape"]):
                 heads = ", ".join(f"{k}={v}" for k, v in self.action_heads.items())
-                problems.append(
+                msg = (
                     f"action shape is {tuple(got_act['shape'])}, the policy outputs "
                     f"{tuple(want_act['shape'])} ({heads})"
                 )
+                env_gamma = (action_heads or {}).get("gamma", 0)
+                if env_gamma and not self.action_heads.get("gamma", 0):
+                    msg += (
+                        f"; the env's safety layer has a gamma head ({env_gamma} dims, adaptive "
+                        f"gamma) that this {self.algorithm} policy, trained without a safety "
+                        "layer, does not output: evaluate it on the scenario without the filter "
+                        "(agents.ego.safety.filter: false), or shield it with a fixed gamma "
+                        "(--set safety.class_k.gamma=fixed --set safety.class_k.value=G)"
+                    )
+                problems.append(msg)
             elif not (
                 np.allclose(got_act["low"], want_act["low"])
                 and np.allclose(got_act["high"], want_act["high"])

@@ -23,7 +23,7 @@ import gymnasium as gym
 from asrl_cli import outputs
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.rl.checkpoint import PolicyFileError, atomic_write_text, load_resume
-from asrl_cli.rl.ppo import TrainResult, train
+from asrl_cli.rl.trainer import TrainResult, train
 from asrl_cli.scenario.training import TrainConfig
 
 RESOLVED = "scenario.yaml"

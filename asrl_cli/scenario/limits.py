@@ -104,6 +104,10 @@ them all in memory."""
 MAX_ENVS = 256
 """Parallel training envs, rollout workers and torch threads."""
 
+MAX_REPLAY = 10_000_000
+"""Transitions in an off-policy replay buffer (the authors': 1M); it is allocated up front, at
+the observation size times 8 bytes per transition and more."""
+
 MAX_HIDDEN = 4096
 """Width of one hidden layer (paper: 64)."""
 
