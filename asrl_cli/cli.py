@@ -201,9 +201,11 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
             console.print(f"      {name} = {text}", markup=False)
     f = env.filter
     ck = compiled.spec.safety.class_k
+    for group, form in compiled.forms.items():
+        console.print(f"  class-K of group {group}: alpha(h) = {form.text}", markup=False)
     console.print(
         f"safety QP: {f.nu + f.n_gvars + f.nr} variables (u {f.nu}, gamma {f.n_gvars}, "
-        f"slack {f.nr}), {f.n_con} constraint rows; class-K {ck.form}, gamma {ck.gamma}"
+        f"slack {f.nr}), {f.n_con} constraint rows; gamma {ck.gamma}"
         f"{'' if ck.value is None else f' = {ck.value}'}, range {list(ck.range)}; "
         f"infeasible -> {compiled.spec.safety.infeasible.policy}"
     )

@@ -20,9 +20,9 @@ def test_dsl_reference_is_up_to_date():
     assert (DOCS / "dsl.md").read_text() == generate(), "run `asrl docs` to regenerate"
 
 
-def tutorial_scenario() -> str:
+def tutorial_scenario(name: str = "tutorial_hovercraft.yaml") -> str:
     blocks = re.findall(r"```yaml\n(.*?)```", (DOCS / "tutorial.md").read_text(), re.S)
-    (full,) = [b for b in blocks if b.startswith("# tutorial_hovercraft.yaml")]
+    (full,) = [b for b in blocks if b.startswith(f"# {name}\n")]
     return full
 
 
@@ -51,5 +51,30 @@ def test_tutorial_quotes_the_real_error(tmp_path):
     assert result.exit_code == 2
     quoted = re.search(
         r"tutorial_hovercraft\.yaml:(\d+:\d+: [^\n(]*)", (DOCS / "tutorial.md").read_text()
+    ).group(1)
+    assert quoted in result.output, result.output
+
+
+def test_tutorial_class_k_form_runs_and_its_refusal_is_quoted(tmp_path):
+    """Section 6: the exponential form extends the tutorial's scenario and runs under S-CBF and
+    OD-CBF; the gamma * h^2 form is refused with the message the tutorial quotes."""
+    (tmp_path / "tutorial_hovercraft.yaml").write_text(tutorial_scenario())
+    text = tutorial_scenario("tutorial_hovercraft_exp.yaml")
+    path = tmp_path / "tutorial_hovercraft_exp.yaml"
+    path.write_text(text)
+    for flag in ("--gamma", "--od-cbf"):
+        out = tmp_path / flag.strip("-")
+        result = runner.invoke(
+            app,
+            ["eval", "--scenario", str(path), flag, "0.3", "--episodes", "2", "--out", str(out)],
+        )
+        assert result.exit_code == 0, result.output
+    path.write_text(
+        text.replace("{form: exponential, rate: 0.5}", '{form: expression, alpha: "gamma * h^2"}')
+    )
+    result = runner.invoke(app, ["validate", str(path)])
+    assert result.exit_code == 2
+    quoted = re.search(
+        r"^(tutorial_hovercraft_exp\.yaml:\d+:\d+: .*)$", (DOCS / "tutorial.md").read_text(), re.M
     ).group(1)
     assert quoted in result.output, result.output

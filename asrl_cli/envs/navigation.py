@@ -84,6 +84,7 @@ class NavigationEnv(gym.Env):
             compiled.ego_plan.barriers,
             self.rows_per_barrier,
             compiled.gamma_groups,
+            compiled.forms,
         )
         # The ego's SQP iterations as compiled calls: every barrier row against every
         # neighbour slot (the episode's unused slots are inactive rows).
@@ -109,7 +110,11 @@ class NavigationEnv(gym.Env):
         self._others_filter = (
             NativeFunction(
                 build_others_filter(
-                    others.barriers, self.model, compiled.max_agents - 1, others.gamma
+                    others.barriers,
+                    self.model,
+                    compiled.max_agents - 1,
+                    others.gamma,
+                    compiled.forms,
                 )
             )
             if others.barriers

@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 
 from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
+from asrl_cli.model.classk_forms import CompiledForm, coefficients, compile_forms
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel, compile_model, resolve_dynamics
 from asrl_cli.scenario.expressions import Namespace
@@ -70,6 +71,7 @@ class CompiledScenario:
     gamma_groups: list[str]
     max_agents: int
     fallback_fn: ca.Function | None  # ego state -> input, for infeasible.policy 'brake'
+    forms: dict[str, CompiledForm] = field(default_factory=dict)  # class-K form per gamma group
 
     @property
     def spec(self):
@@ -183,6 +185,7 @@ def compile_scenario(loaded: LoadedScenario):
     if largest > max_agents:
         ctx.error(("world", "max_agents"), f"is {max_agents}, below n_agents up to {largest}")
     fallback = _fallback(spec, ego_model, ctx)
+    forms = class_k_forms(spec.safety.class_k, groups, plans["others"], ctx)
     ctx.raise_if_any()
     return CompiledScenario(
         loaded=loaded,
@@ -192,7 +195,19 @@ def compile_scenario(loaded: LoadedScenario):
         gamma_groups=groups,
         max_agents=max_agents,
         fallback_fn=fallback,
+        forms=forms,
     )
+
+
+def class_k_forms(class_k, ego_groups: list[str], others: AgentSafetyPlan | None, ctx):
+    """The class-K form of every gamma group in use, checked for the gammas it takes: the
+    ego's (its value or range) and the other agents' fixed gamma."""
+    uses = {g: coefficients(class_k) for g in ego_groups}
+    if others is not None and others.gamma is not None:
+        for b in others.barriers:
+            uses[b.group] = np.union1d(uses.get(b.group, []), [others.gamma])
+    od = set(ego_groups) if class_k.gamma == "optimal_decay" else set()
+    return compile_forms(class_k, uses, od, ctx)
 
 
 def _check_navigation_model(model: CompiledModel | None, ctx: CompileContext) -> None:

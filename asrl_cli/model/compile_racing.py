@@ -3,14 +3,15 @@ ego's barriers (walls, opponents) with their gamma groups, and the track with it
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
 
 from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
-from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan
+from asrl_cli.model.classk_forms import CompiledForm
+from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan, class_k_forms
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
@@ -31,6 +32,7 @@ class CompiledRacing:
     max_opponents: int
     fallback_fn: ca.Function | None
     track_path: Path
+    forms: dict[str, CompiledForm] = field(default_factory=dict)  # class-K form per gamma group
 
     @property
     def spec(self):
@@ -129,6 +131,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             f"is {max_opponents}, below count {agents.opponents.count}",
         )
     fallback = _fallback(spec, ego_filter, ctx)
+    forms = class_k_forms(spec.safety.class_k, groups, None, ctx)
     ctx.raise_if_any()
     return CompiledRacing(
         loaded=loaded,
@@ -140,6 +143,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         max_opponents=max_opponents,
         fallback_fn=fallback,
         track_path=track_path,
+        forms=forms,
     )
 
 

@@ -13,6 +13,11 @@ because h_r is known. The QP variable is d = sigma (g - g_nom) with sigma = sqrt
 so p (g - g_nom)^2 has unit curvature in d whatever the penalty: a large p otherwise leaves
 ADMM badly conditioned and stopping at visibly suboptimal points.
 
+With a non-linear class-K form (`safety.class_k.form`) a row reads h_next_r >= h_r - alpha(h_r)
+instead: the rows' right-hand sides come from `RowDecay`, and for OD-CBF the gamma column holds
+d alpha / d gamma (linear in gamma by the form's check), so the row stays linear in (u, g).
+Linear forms alone keep the (1 - gamma) h arithmetic above unchanged.
+
 Slacks only buy what no input can do: a problem is first solved with every slack held at 0
 (enumeration for 1-2 inputs and fixed gamma, else osqp), and only if that fails with the
 slacks priced at rho. Measured on the racing QP (OD-CBF at gamma 0.5, 20 seeded races, the
@@ -34,6 +39,7 @@ import osqp
 import scipy.sparse as sp
 
 from asrl_cli.model.native import NativeFunction
+from asrl_cli.safety.classk import RowDecay, row_decay
 from asrl_cli.safety.small_qp import build_projection
 from asrl_cli.safety.sqp_stage import SQP_TOL, SqpStage
 
@@ -126,8 +132,10 @@ class SafetyFilter:
         max_iter: int = 4000,
         rho: float = 1.0,
         polish: bool = True,
+        decay: RowDecay | None = None,
     ):
         self.nu, self.nr, self.ng = n_inputs, len(row_group), n_groups
+        self.decay = decay  # non-linear class-K forms (None: every row's is gamma * h)
         self.row_group = np.asarray(row_group, dtype=int)
         self.mode, self.policy = mode, policy
         self.gamma_range = gamma_range
@@ -226,9 +234,10 @@ class SafetyFilter:
         self._core = getattr(self.solver, "_solver", None)
 
     @classmethod
-    def for_barriers(cls, safety, n_inputs: int, barriers, rows_per_barrier, groups):
+    def for_barriers(cls, safety, n_inputs: int, barriers, rows_per_barrier, groups, forms=None):
         """The filter of a scenario's `safety:` block: one row block per barrier (its rows,
-        e.g. one per possible neighbour), each row in its barrier's gamma group."""
+        e.g. one per possible neighbour), each row in its barrier's gamma group, whose class-K
+        form is `forms[group]` (a compiled scenario's `forms`; omitted: linear)."""
         row_group = np.concatenate(
             [
                 np.full(r, groups.index(b.group))
@@ -252,6 +261,7 @@ class SafetyFilter:
             max_iter=solver.max_iter,
             rho=solver.rho,
             polish=solver.polish,
+            decay=row_decay(forms or {}, groups, row_group),
         )
 
     def reset(self) -> None:
@@ -281,8 +291,9 @@ class SafetyFilter:
     def attach_stage(self, rows) -> None:
         """Run solve_sqp's exact iterations as compiled stages of these rows (a
         `build_rows_function` casadi Function); the caller then binds the rows' inputs with
-        `stage.bind`. Only where the exact path applies (1-2 inputs, fixed or adaptive gamma)."""
-        if self._exact is None:
+        `stage.bind`. Only where the exact path applies (1-2 inputs, fixed or adaptive gamma)
+        and every class-K form is linear (the stage's rows are (1 - gamma) h)."""
+        if self._exact is None or self.decay is not None:
             return
         self.stage = SqpStage(rows, self.nu, self.nr, self.w)
         self.stage.lo[:], self.stage.hi[:] = self._u_lo, self._u_hi
@@ -327,12 +338,20 @@ class SafetyFilter:
         block = self._barrier_block
         block[:, :nu] = g_unit * self._scale  # columns of osqp's variables u / scale
         lower = self._lower
-        rhs = (1.0 - gamma[self.row_group]) * h_s - offset
+        lo, hi = self.gamma_range
+        if self.decay is None:  # h - alpha(h) = (1 - gamma) h; d alpha / d gamma = h
+            kept, slope = (1.0 - gamma[self.row_group]) * h_s, h_s
+        else:
+            if ng:  # the form as written, with the gamma box where it stays below h
+                kept, slope, lo, hi = self.decay.od_rows(h, gamma, active, self.gamma_range)
+            else:
+                kept, slope = self.decay(h, gamma)
+            kept, slope = kept * inv, slope * inv
+        rhs = kept - offset
         lower[:nr] = np.where(active, rhs, -OSQP_INFTY)
         upper = self._upper
         if ng:  # d = sigma (g - g_nom) within sigma ([g_lo, g_hi] - g_nom)
-            block[:, nu] = h_s / self.sigma
-            lo, hi = self.gamma_range
+            block[:, nu] = slope / self.sigma
             box = slice(nr + nu, nr + nu + ng)
             lower[box] = self.sigma * (lo - gamma)
             upper[box] = self.sigma * (hi - gamma)
@@ -354,9 +373,7 @@ class SafetyFilter:
         if ok:
             u_qp = np.minimum(np.maximum(z[:nu] * self._scale, u_lo), u_hi)
             slack = np.maximum(z[nu + ng :], 0.0) * norm * on
-            g_used = (
-                np.clip(gamma + z[nu : nu + ng] / self.sigma, *self.gamma_range) if ng else gamma
-            )
+            g_used = np.clip(gamma + z[nu : nu + ng] / self.sigma, lo, hi) if ng else gamma
             infeasible = bool((slack > self.slack_tol * norm).any())
         else:
             u_qp, slack, g_used, infeasible = u_ref, np.zeros(nr), gamma, True
@@ -414,8 +431,7 @@ class SafetyFilter:
                 break
             u_lin = res.u_qp.copy()
             h, h_next, grad, active = rows_at(u_lin)
-            g_row = res.gamma[self.row_group]
-            if np.all(h_next[active] >= (1.0 - g_row[active]) * h[active] - tol):
+            if np.all(h_next[active] >= self._condition(h, res.gamma, active)[0][active] - tol):
                 break
             res = self.solve(u_nom, h, h_next, grad, active, gamma, fallback=fallback, u_lin=u_lin)
         return res
@@ -497,14 +513,25 @@ class SafetyFilter:
         the nominal gamma is inside its range, d = 0) nothing can do better. Far from the
         constraints, which is most steps, this skips osqp and its Python wrapper entirely."""
         h, h_next, grad, active = rows
+        kept, lo, hi = self._condition(h, gamma, active)
         if self.n_gvars:
-            lo, hi = self.gamma_range
             if np.any(gamma < lo) or np.any(gamma > hi):
                 return False
-        margin = h_next - (1.0 - gamma[self.row_group]) * h
+        margin = h_next - kept
         ok = margin >= 0.0
         ok |= ~active
         return bool(ok.all()) and bool(np.isfinite(margin).all())
+
+    def _condition(self, h: np.ndarray, gamma: np.ndarray, active: np.ndarray):
+        """(h - alpha(h) per row: the least h_next the CBF condition allows at these gammas;
+        the OD-CBF gamma box, low and high per group or for all)."""
+        lo, hi = self.gamma_range
+        if self.decay is None:
+            return (1.0 - gamma[self.row_group]) * h, lo, hi
+        if self.n_gvars:
+            kept, _, lo, hi = self.decay.od_rows(h, gamma, active, self.gamma_range)
+            return kept, lo, hi
+        return self.decay(h, gamma)[0], lo, hi
 
     def _nominal_result(self, u_ref: np.ndarray, rows: tuple, gamma: np.ndarray) -> FilterResult:
         h, _, _, active = rows

@@ -42,9 +42,13 @@ def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
     )
 
 
-def build_others_filter(barriers, model, n_neighbours: int, gamma: float) -> ca.Function:
+def build_others_filter(
+    barriers, model, n_neighbours: int, gamma: float, forms: dict | None = None
+) -> ca.Function:
     """One robot's whole CBF filter as one function: its barrier rows against every neighbour
-    slot (pairwise barriers, fixed gamma) and their exact projection.
+    slot (pairwise barriers, fixed gamma) and their exact projection. A barrier whose gamma
+    group has a non-linear form in `forms` (group -> CompiledForm) uses h - alpha(h) for its
+    rows' (1 - gamma) h.
 
     (x, u_nom, X_others, theta, Theta_others, params, used, lo, hi) -> (u, feasible), with
     X_others / Theta_others the neighbours' states / params row by row (n_neighbours of each,
@@ -63,12 +67,14 @@ def build_others_filter(barriers, model, n_neighbours: int, gamma: float) -> ca.
     for b, size in zip(barriers, sizes, strict=True):
         pb = params[start : start + size]
         start += size
+        form = (forms or {}).get(b.group)
         for j in range(n_neighbours):
             h, h_next, grad = b.row_fn(
                 x, u_nom, xo[j * nx : (j + 1) * nx], pb, theta, to[j * npar : (j + 1) * npar]
             )
             rows.append(grad.T)
-            rhs.append((1 - gamma) * h - h_next + ca.dot(grad, u_nom))
+            kept = (1 - gamma) * h if form is None or form.linear else h - form.saturated(h, gamma)
+            rhs.append(kept - h_next + ca.dot(grad, u_nom))
             used.append(used_in[j])
     u, feasible = projection(u_nom, ca.vertcat(*rows), ca.vertcat(*rhs), ca.vertcat(*used), lo, hi)
     return ca.Function(

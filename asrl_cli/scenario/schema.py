@@ -364,7 +364,8 @@ class Barrier(Strict):
     """A control barrier function h >= 0 on the safe set, written as an expression.
 
     Inside `h`, `ego` is the agent that enforces the barrier and `other` the neighbour when
-    `for_each: other` is set. The filter enforces h(x+) - h(x) >= -gamma * h(x)."""
+    `for_each: other` is set. The filter enforces h(x+) >= h(x) - alpha(h(x)), with the
+    class-K form alpha of the barrier's gamma group (linear: alpha(h) = gamma * h)."""
 
     name: str = Field(description="Name used by agents' safety.barriers and in diagnostics.")
     h: Expression = Field(description="The barrier value.")
@@ -378,10 +379,46 @@ class Barrier(Strict):
     gamma: str = Field("default", description="The gamma group (safety dimension) it belongs to.")
 
 
-class ClassK(Strict):
-    """The class-K function of the discrete CBF condition and how gamma is chosen."""
+class ClassKForm(Strict):
+    """A class-K function alpha of the discrete CBF condition h(x+) >= h(x) - alpha(h(x)), with
+    the group's coefficient gamma (fixed, OD-CBF or the policy's) as its parameter.
 
-    form: Literal["linear"] = Field("linear", description="alpha(h) = gamma * h.")
+    Each form is checked where it is used, for every gamma it can take, on a grid of h in
+    [-h_max, h_max]: alpha(0) = 0, alpha increasing with alpha(h) > 0 for h > 0 and < 0 for
+    h < 0 (outside the safe set it pulls h back), and alpha(h) <= h for h >= 0 (in discrete
+    time a larger decrease could step out of the safe set). A form that fails is refused with
+    its position. The filter uses alpha clipped to [-|h|, |h|]: a no-op wherever the check
+    passed, and beyond h_max it keeps h(x+) >= 0 on feasible steps."""
+
+    form: Literal["linear", "power", "exponential", "expression"] = Field(
+        "linear",
+        description="linear: alpha(h) = gamma * h (the paper's). power: gamma * sign(h) * "
+        "|h|^exponent. exponential: gamma * sign(h) * (1 - exp(-rate * |h|)) / rate (slope gamma "
+        "at the boundary, at most gamma / rate far from it). expression: `alpha`, written in h "
+        "and gamma. OD-CBF needs gamma to enter alpha linearly (every form but some expressions).",
+    )
+    exponent: float | None = Field(
+        None, gt=0, description="power: the exponent (1 is linear; below 1 fails alpha(h) <= h)."
+    )
+    rate: float | None = Field(None, gt=0, description="exponential: the rate, 1 / units of h.")
+    alpha: Expression | None = Field(
+        None,
+        description="expression: alpha in terms of `h` and `gamma`, e.g. 'gamma * h * abs(h)'.",
+    )
+    h_max: float = Field(
+        10.0,
+        gt=0,
+        description="The form is checked on h in [-h_max, h_max]: the largest |h| of the "
+        "group's barriers that the form must be right for (e.g. gamma * h^3 <= h needs "
+        "gamma * h_max^2 <= 1).",
+    )
+
+
+class ClassK(ClassKForm):
+    """The class-K function of the discrete CBF condition and how gamma is chosen.
+
+    `form` and its keys apply to every gamma group; `groups` gives single groups their own."""
+
     gamma: Literal["fixed", "optimal_decay", "adaptive"] = Field(
         "adaptive",
         description="fixed: S-CBF with `value`. optimal_decay: OD-CBF (Zeng et al. 2021), gamma "
@@ -396,6 +433,12 @@ class ClassK(Strict):
     )
     decay_penalty: float = Field(
         1e4, ge=0, description="OD-CBF weight of (gamma - value)^2 (authors' racing value 1e4)."
+    )
+    groups: dict[str, ClassKForm] = Field(
+        default_factory=dict,
+        description="A class-K form per gamma group (a barrier's `gamma:`), instead of the one "
+        "above, e.g. {keep_out: {form: power, exponent: 3, h_max: 1}}. gamma and range stay "
+        "shared.",
     )
 
     @model_validator(mode="after")
