@@ -196,7 +196,8 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
         params = ", ".join(
             f"{k}={v:g}" for k, v in zip(b.param_names, b.param_defaults, strict=True)
         )
-        console.print(f"  {b.name}: h = {b.h_text}   [{params}]", markup=False)
+        order = f"   order {b.order}: rows of psi_{b.order - 1}" if b.order > 1 else ""
+        console.print(f"  {b.name}: h = {b.h_text}   [{params}]{order}", markup=False)
         for name, text in b.where_text.items():
             console.print(f"      {name} = {text}", markup=False)
     f = env.filter

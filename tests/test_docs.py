@@ -78,3 +78,30 @@ def test_tutorial_class_k_form_runs_and_its_refusal_is_quoted(tmp_path):
         r"^(tutorial_hovercraft_exp\.yaml:\d+:\d+: .*)$", (DOCS / "tutorial.md").read_text(), re.M
     ).group(1)
     assert quoted in result.output, result.output
+
+
+def test_tutorial_order_2_barrier_runs_and_its_order_1_form_is_refused(tmp_path):
+    """Section 7: the distance barrier of order 2 runs under S-CBF and OD-CBF; without
+    `order: 2` it is refused with the message the tutorial quotes."""
+    (tmp_path / "tutorial_hovercraft.yaml").write_text(tutorial_scenario())
+    text = tutorial_scenario("tutorial_hovercraft_order2.yaml")
+    path = tmp_path / "tutorial_hovercraft_order2.yaml"
+    path.write_text(text)
+    for flag in ("--gamma", "--od-cbf"):
+        out = tmp_path / flag.strip("-")
+        result = runner.invoke(
+            app,
+            ["eval", "--scenario", str(path), flag, "0.3", "--episodes", "2", "--out", str(out)],
+        )
+        assert result.exit_code == 0, result.output
+    path.write_text(
+        text.replace("      order: 2\n", "").replace("      inner: [{gamma: 0.5}]\n", "")
+    )
+    result = runner.invoke(app, ["validate", str(path)])
+    assert result.exit_code == 2
+    quoted = re.search(
+        r"^(tutorial_hovercraft_order2\.yaml:\d+:\d+: .*)$",
+        (DOCS / "tutorial.md").read_text(),
+        re.M,
+    ).group(1)
+    assert quoted in result.output, result.output

@@ -4,6 +4,12 @@ For the safety QP each barrier is needed in one form: its value now, its value o
 under a candidate input, and the gradient of the latter in u. The prediction uses the filter's
 model of the ego and a declared model of the neighbour (zero input, or static), so the
 constraint  h(x+) - h(x) >= -gamma h(x)  is the paper's discrete CBF condition (eq. 3/4).
+
+A barrier the input reaches only after m steps (`order: m`, its relative degree) compiles to
+the discrete high-order CBF: psi_0 = h, psi_k(x) = psi_(k-1)(x+) - psi_(k-1)(x) +
+alpha_k(psi_(k-1)(x)) with the barrier's inner class-K terms, and its rows are those of
+psi_(m-1), which the input reaches in one step. A row the input cannot reach is refused with
+the fix named: it would constrain nothing.
 """
 
 from __future__ import annotations
@@ -14,11 +20,12 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from asrl_cli.model.classk_forms import FORM_KEY, CompiledForm, class_k_problem, form_expression
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.scenario.expressions import Namespace
-from asrl_cli.scenario.schema import Barrier
+from asrl_cli.scenario.schema import Barrier, InnerClassK
 
 
 @dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
@@ -38,6 +45,7 @@ class CompiledBarrier:
         ca.Function
     )  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
     affine_in_u: bool  # h(f(x, u)) affine in u: the linearised row is exact
+    order: int = 1  # above 1: the rows (and FilterResult.h) are those of psi_(order-1)
 
     def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
         theta = self.param_defaults.copy()
@@ -116,10 +124,20 @@ def compile_barrier(
         x_o_next = x_o
     else:
         x_o_next = other_model.step_fn(x_o, ca.DM.zeros(other_model.nu), theta_o)
-    h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
+    now, ahead = ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next)
+    psi = high_order_barrier(spec, h, now, ahead, u, ctx, path)
+    if psi is None:
+        return None
+    h_next = ca.substitute(psi, now, ahead)
+    if not ca.depends_on(h_next, u):
+        ctx.error(
+            (*path, "order" if spec.order > 1 else "h"),
+            input_blind_reason(spec, h, x_e, ego_model),
+        )
+        return None
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
-    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [h, h_next, grad.T])
+    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [psi, h_next, grad.T])
     return CompiledBarrier(
         name=spec.name,
         group=spec.gamma,
@@ -132,6 +150,68 @@ def compile_barrier(
         value_fn=value_fn,
         row_fn=row_fn,
         affine_in_u=not ca.depends_on(grad, u),
+        order=spec.order,
+    )
+
+
+def inner_forms(
+    spec: Barrier, ctx: CompileContext, path: tuple
+) -> list[tuple[CompiledForm, float]]:
+    """(form, gamma) of each inner order 1 .. order - 1, checked as class-K at its gamma."""
+    if len(spec.inner) > spec.order - 1:
+        ctx.error(
+            (*path, "inner"),
+            f"{len(spec.inner)} inner class-K terms for order: {spec.order} "
+            f"(one per order below the last: {spec.order - 1})",
+        )
+        return []
+    terms = []
+    for k in range(spec.order - 1):
+        term = spec.inner[k] if k < len(spec.inner) else InnerClassK()
+        where = (*path, "inner", k)
+        built = form_expression(term, ctx, where)
+        if built is None:
+            continue
+        form = CompiledForm(f"{spec.name} order {k + 1}", term.form, built[1], built[0], True)
+        problem = class_k_problem(form, np.array([term.gamma]), term.h_max)
+        if problem is not None:
+            key = FORM_KEY.get(term.form, "form")
+            ctx.error((*where, key), f"not a class-K form: {problem}")
+            continue
+        terms.append((form, term.gamma))
+    return terms
+
+
+def high_order_barrier(spec: Barrier, h, now, ahead, u, ctx: CompileContext, path):
+    """psi_(order-1) of the discrete high-order CBF (h itself for order 1), or None with the
+    problem recorded: each psi_k with k < order - 1 must be out of the input's reach."""
+    terms = inner_forms(spec, ctx, path)
+    if len(terms) != spec.order - 1:
+        return None
+    psi = h
+    for k, (form, gamma) in enumerate(terms, start=1):
+        psi_next = ca.substitute(psi, now, ahead)
+        if ca.depends_on(psi_next, u):
+            ctx.error(
+                (*path, "order"),
+                f"the input reaches h within {k} step{'s' if k > 1 else ''}: the relative degree "
+                f"is {k}, so declare order: {k} (got order: {spec.order})",
+            )
+            return None
+        psi = psi_next - (psi - form.saturated(psi, gamma))
+    return psi
+
+
+def input_blind_reason(spec: Barrier, h: ca.SX, x_e: ca.SX, model: CompiledModel) -> str:
+    """Why a barrier whose row the input cannot reach is refused, and what helps."""
+    if not ca.depends_on(h, x_e):
+        return "h does not depend on the ego's state: the filter has nothing to enforce"
+    ahead = "one step" if spec.order == 1 else f"{spec.order} steps"
+    return (
+        f"h does not depend on the input {ahead} of {model.dt_s:g} s ({model.integrator}) "
+        f"ahead under the ego's model (its relative degree is above {spec.order}), so its row "
+        f"would constrain nothing. Declare order: {spec.order + 1} (the discrete high-order "
+        "CBF), or use integrator: rk4 or sub-steps (dynamics dt_s) so the input reaches h sooner"
     )
 
 

@@ -360,25 +360,6 @@ class RacingAgents(Strict):
 # ----------------------------------------------------------------------------- safety
 
 
-class Barrier(Strict):
-    """A control barrier function h >= 0 on the safe set, written as an expression.
-
-    Inside `h`, `ego` is the agent that enforces the barrier and `other` the neighbour when
-    `for_each: other` is set. The filter enforces h(x+) >= h(x) - alpha(h(x)), with the
-    class-K form alpha of the barrier's gamma group (linear: alpha(h) = gamma * h)."""
-
-    name: str = Field(description="Name used by agents' safety.barriers and in diagnostics.")
-    h: Expression = Field(description="The barrier value.")
-    where: dict[str, Expression] = Field(
-        default_factory=dict, description="Named sub-expressions, evaluated in order."
-    )
-    params: dict[str, float] = Field(default_factory=dict, description="Default parameter values.")
-    for_each: Literal["other"] | None = Field(
-        None, description="'other': one constraint per neighbour; omitted: a single constraint."
-    )
-    gamma: str = Field("default", description="The gamma group (safety dimension) it belongs to.")
-
-
 class ClassKForm(Strict):
     """A class-K function alpha of the discrete CBF condition h(x+) >= h(x) - alpha(h(x)), with
     the group's coefficient gamma (fixed, OD-CBF or the policy's) as its parameter.
@@ -411,6 +392,53 @@ class ClassKForm(Strict):
         description="The form is checked on h in [-h_max, h_max]: the largest |h| of the "
         "group's barriers that the form must be right for (e.g. gamma * h^3 <= h needs "
         "gamma * h_max^2 <= 1).",
+    )
+
+
+class InnerClassK(ClassKForm):
+    """The class-K term of one inner order of a higher-order barrier, with its own fixed gamma
+    (the policy and OD-CBF set only the last order's, the barrier's group)."""
+
+    gamma: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="Its coefficient. 1 keeps the safe set largest: psi_1 = h(x+), the next "
+        "step's h; smaller values start braking earlier.",
+    )
+
+
+class Barrier(Strict):
+    """A control barrier function h >= 0 on the safe set, written as an expression.
+
+    Inside `h`, `ego` is the agent that enforces the barrier and `other` the neighbour when
+    `for_each: other` is set. The filter enforces h(x+) >= h(x) - alpha(h(x)), with the
+    class-K form alpha of the barrier's gamma group (linear: alpha(h) = gamma * h)."""
+
+    name: str = Field(description="Name used by agents' safety.barriers and in diagnostics.")
+    h: Expression = Field(description="The barrier value.")
+    where: dict[str, Expression] = Field(
+        default_factory=dict, description="Named sub-expressions, evaluated in order."
+    )
+    params: dict[str, float] = Field(default_factory=dict, description="Default parameter values.")
+    for_each: Literal["other"] | None = Field(
+        None, description="'other': one constraint per neighbour; omitted: a single constraint."
+    )
+    gamma: str = Field("default", description="The gamma group (safety dimension) it belongs to.")
+    order: int = Field(
+        1,
+        ge=1,
+        le=4,
+        description="The barrier's relative degree under the filter's model: the steps the "
+        "input needs to reach h (a distance under a double integrator with euler: 2). Order m "
+        "is the discrete high-order CBF: psi_0 = h, psi_k(x) = psi_(k-1)(x+) - psi_(k-1)(x) + "
+        "alpha_k(psi_(k-1)(x)), and the filter enforces the group's class-K condition on "
+        "psi_(m-1); h >= 0 then holds on feasible steps from states where every psi_k >= 0.",
+    )
+    inner: list[InnerClassK] = Field(
+        default_factory=list,
+        description="The class-K terms alpha_1 .. alpha_(order-1), one per inner order "
+        "(missing ones: linear with gamma 1).",
     )
 
 
