@@ -173,6 +173,7 @@ def test_condition_at_top_level_is_a_separate_entry_point() -> None:
 def test_vectors_indexing_and_broadcasting() -> None:
     np.testing.assert_allclose(value("[x, 2 * y, 1]"), [[0.5], [4.0], [1.0]])
     assert value("ego.p[0] - ego.p[-1] + [x, y][1]").item() == pytest.approx(1.0)
+    assert value("x[0] + x[-1]").item() == pytest.approx(1.0)  # a scalar is a vector of one
     np.testing.assert_allclose(value("2 * ego.p + 1"), [[7.0], [9.0]])
     np.testing.assert_allclose(value("ego.p / [1, 2] - x"), [[2.5], [1.5]])
     np.testing.assert_allclose(value("max(ego.p, 3.5)"), [[3.5], [4.0]])
@@ -230,7 +231,7 @@ def test_namespace_values_may_be_plain_numbers() -> None:
         ("ego.p[0:1]", 6, "slices are not allowed"),
         ("ego.p[x]", 6, "integer literal"),
         ("ego.p[2]", 6, "index 2 is out of range for a vector of 2"),
-        ("x[0]", 0, "cannot index a scalar"),
+        ("x[1]", 2, "index 1 is out of range for a scalar (-1..0)"),
         ("[ego.p, 1]", 1, "vector elements must be scalars, got vector of 2"),
         ("[]", 0, "empty vectors"),
         ("True", 0, "True/False are not allowed"),

@@ -73,8 +73,12 @@ class NavigationEnv(gym.Env):
         bound = np.float32(100.0 * self.world.arena_m)
         self.observation_space = gym.spaces.Box(-bound, bound, shape=(obs_dim,), dtype=np.float32)
 
-        sl = self.model.state.slices()
-        self._p, self._v = sl["p"], sl.get("v")
+        # The states the world reads, by the model's roles (model/dynamics.py: Roles).
+        self._p, self._v = self.model.role_slice("position"), self.model.role_slice("velocity")
+        self._heading, self._speed = (
+            self.model.role_slice("heading"),
+            self.model.role_slice("speed"),
+        )
         self.rows_per_barrier = [
             compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
@@ -101,7 +105,7 @@ class NavigationEnv(gym.Env):
         }
         self._mpc_weights = {
             role: (
-                np.asarray(getattr(agents, role).nominal.state_weights, dtype=float),
+                compiled.state_weights[role],
                 np.array([getattr(agents, role).nominal.input_weight]),
             )
             for role in ("ego", "others")
@@ -139,6 +143,9 @@ class NavigationEnv(gym.Env):
         starts, goals = spawn(rng, n, self.world)
         x = np.zeros((n, model.nx))
         x[:, self._p] = starts
+        if self._heading is not None:  # facing the goal
+            to_goal = goals - starts
+            x[:, self._heading] = np.arctan2(to_goal[:, 1], to_goal[:, 0])[:, None]
         theta = np.empty((n, len(model.param_names)))
         theta[0] = model.params({k: sample(v, rng) for k, v in spec.agents.ego.params.items()})
         for i in range(1, n):
@@ -429,11 +436,7 @@ class NavigationEnv(gym.Env):
     def _observe(self) -> np.ndarray:
         ep = self.ep
         p = ep.x[:, self._p]
-        v = (
-            ep.x[:, self._v]
-            if self._v is not None and ep.x[:, self._v].shape[1] == 2
-            else np.zeros_like(p)
-        )
+        v = self._planar_velocity(ep.x)
         obs = np.zeros(self.observation_space.shape, dtype=np.float32)
         obs[0:2] = ep.goals[0] - p[0]
         obs[2:4] = v[0]
@@ -449,6 +452,15 @@ class NavigationEnv(gym.Env):
             )
             obs[4 : 4 + rows.size] = rows.ravel()
         return obs
+
+    def _planar_velocity(self, x: np.ndarray) -> np.ndarray:
+        """Every robot's velocity in the plane: the velocity role, else speed along heading."""
+        if self._v is not None:
+            return x[:, self._v]
+        if self._speed is not None and self._heading is not None:
+            angle, speed = x[:, self._heading.start], x[:, self._speed.start]
+            return speed[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        return np.zeros((x.shape[0], 2))
 
     # ------------------------------------------------------------------ render
 

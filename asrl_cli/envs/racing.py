@@ -100,7 +100,9 @@ class RacingEnv(gym.Env):
         self.control_per_rl = round(world.rl_step_s / world.control_period_s)
         self.max_steps = round(world.timeout_s / world.control_period_s)
         sl = self.model.state.slices()
-        self._p, self._psi, self._v = sl["p"], sl["psi"].start, sl["v"].start
+        self._p = self.model.role_slice("position")
+        self._psi = self.model.role_slice("heading").start
+        self._v = self.model.role_slice("speed").start
         self._s = sl["s"].start if "s" in sl else None
         self._ey = sl["ey"].start if "ey" in sl else None
         self._ctx_model = {

@@ -72,6 +72,7 @@ class CompiledScenario:
     max_agents: int
     fallback_fn: ca.Function | None  # ego state -> input, for infeasible.policy 'brake'
     forms: dict[str, CompiledForm] = field(default_factory=dict)  # class-K form per gamma group
+    state_weights: dict[str, np.ndarray] = field(default_factory=dict)  # MPC Q per role
 
     @property
     def spec(self):
@@ -148,10 +149,11 @@ def compile_scenario(loaded: LoadedScenario):
             lambda a=agent: ego_model.params(a.safety.filter_model),
         )
         weights = agent.nominal.state_weights
-        if len(weights) != ego_model.nx:
+        if weights is not None and len(weights) != ego_model.nx:
             ctx.error(
                 ("agents", role, "nominal", "state_weights"),
-                f"needs {ego_model.nx} values (one per state), got {len(weights)}",
+                f"needs {ego_model.nx} values (one per state component: "
+                f"{_components(ego_model)}), got {len(weights)}",
             )
 
     barriers: dict[str, CompiledBarrier] = {}
@@ -196,6 +198,12 @@ def compile_scenario(loaded: LoadedScenario):
         max_agents=max_agents,
         fallback_fn=fallback,
         forms=forms,
+        state_weights={
+            role: ego_model.default_state_weights()
+            if getattr(spec.agents, role).nominal.state_weights is None
+            else np.asarray(getattr(spec.agents, role).nominal.state_weights, dtype=float)
+            for role in ("ego", "others")
+        },
     )
 
 
@@ -213,8 +221,21 @@ def class_k_forms(class_k, ego_groups: list[str], others: AgentSafetyPlan | None
 def _check_navigation_model(model: CompiledModel | None, ctx: CompileContext) -> None:
     if model is None:
         return
-    if model.state.sizes.get("p") != 2:
-        ctx.error(("dynamics",), "navigation robots need a planar position state 'p' of size 2")
+    if model.role_slice("position") is None:
+        ctx.error(
+            ("dynamics",),
+            "navigation robots need a planar position: a state of size 2 named p, or declared "
+            f"with roles: {{position: NAME}} (states: {model.state.sizes})",
+        )
+
+
+def _components(model: CompiledModel) -> str:
+    """The state components in order, e.g. 'p[0], p[1], theta, v'."""
+    return ", ".join(
+        f"{name}[{k}]" if size > 1 else name
+        for name, size in model.state.sizes.items()
+        for k in range(size)
+    )
 
 
 def _plan(agent: Agent, role: str, barriers, by_name, ctx: CompileContext) -> AgentSafetyPlan:

@@ -16,7 +16,7 @@ from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
 
-CAR_STATES = {"p": 2, "psi": 1, "v": 1}
+CAR_ROLES = ("position", "heading", "speed")
 CAR_INPUTS = {"a": 1, "beta": 1}
 TRACK_CONTEXT = ("track_heading", "track_curvature", "width_left", "width_right")
 
@@ -148,14 +148,15 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
 
 
 def _check_car(model: CompiledModel, role: str, ctx: CompileContext) -> None:
-    """Racing cars are driven by planners that command (a, beta) and read p, psi, v."""
+    """Racing cars are driven by planners that command (a, beta) and read the position,
+    heading and speed roles (p, psi, v in the built-in cars)."""
     path = ("agents", role, "dynamics")
-    for name, size in CAR_STATES.items():
-        if model.state.sizes.get(name) != size:
+    for name in CAR_ROLES:
+        if model.role_slice(name) is None:
             ctx.error(
                 path,
-                f"a racing car model needs a state '{name}' of size {size} "
-                f"(states: {model.state.sizes})",
+                f"a racing car model needs a {name} (roles: {{{name}: NAME}}; roles found: "
+                f"{model.roles or 'none'}, states: {model.state.sizes})",
             )
     if model.input.sizes != CAR_INPUTS:
         ctx.error(path, f"a racing car model takes inputs {CAR_INPUTS}, got {model.input.sizes}")

@@ -23,6 +23,8 @@ from asrl_cli.scenario.schema import DynamicsModel, DynamicsRef
 
 LIBRARY = Path(__file__).parent / "library"
 BUILTIN_MODELS = sorted(p.stem for p in LIBRARY.glob("*.yaml"))
+ROLE_SIZES = {"position": 2, "velocity": 2, "heading": 1, "speed": 1}
+ROLE_DEFAULTS = {"position": "p", "velocity": "v", "speed": "v"}  # used where the size fits
 
 
 @dataclass
@@ -62,6 +64,7 @@ class CompiledModel:
     step_fn: ca.Function  # (x, u, theta) -> x+
     bounds_fn: ca.Function  # theta -> (x_lo, x_hi, u_lo, u_hi)
     ode_text: dict[str, str] = field(default_factory=dict)
+    roles: dict[str, str] = field(default_factory=dict)  # role -> state name (see Roles)
 
     @property
     def nx(self) -> int:
@@ -80,6 +83,21 @@ class CompiledModel:
                 raise ValueError(f"unknown parameter '{key}' of model {self.name} (known: {known})")
             theta[self.param_names.index(key)] = value
         return theta
+
+    def role_slice(self, role: str) -> slice | None:
+        """Where the state of a role (position, velocity, heading, speed) sits in x, or None."""
+        name = self.roles.get(role)
+        return None if name is None else self.state.slices()[name]
+
+    def default_state_weights(self) -> np.ndarray:
+        """The nominal MPC's Q diagonal from the roles: 10 on the position, 0 on the heading
+        (its target is meaningless), 1 elsewhere (the paper's [10, 10, 1, 1] for p, v)."""
+        weights = np.ones(self.nx)
+        for role, value in (("position", 10.0), ("heading", 0.0)):
+            sl = self.role_slice(role)
+            if sl is not None:
+                weights[sl] = value
+        return weights
 
     @cached_property
     def native_step(self) -> NativeFunction:
@@ -158,6 +176,7 @@ def compile_model(
             continue
         parts.append(rhs)
     bound_exprs = _bounds(spec, state, inputs, ns, ca.vertcat(x, u), ctx, path)
+    roles = _roles(spec, state, ctx, path)
     if ctx.problems or len(parts) != len(state.sizes):
         return None
 
@@ -182,7 +201,32 @@ def compile_model(
         step_fn=step,
         bounds_fn=bounds,
         ode_text={k: str(v) for k, v in spec.ode.items()},
+        roles=roles,
     )
+
+
+def _roles(spec: DynamicsModel, state: Layout, ctx: CompileContext, path) -> dict[str, str]:
+    """role -> state name: the declared ones, checked, and the conventional names where the
+    model has a state of that name and size."""
+    roles = {}
+    for role, size in ROLE_SIZES.items():
+        name = getattr(spec.roles, role)
+        if name is None:
+            default = ROLE_DEFAULTS.get(role)
+            if default is not None and state.sizes.get(default) == size:
+                roles[role] = default
+            continue
+        if name not in state.sizes:
+            known = ", ".join(state.sizes)
+            ctx.error((*path, "roles", role), f"'{name}' is not a state (states: {known})")
+        elif state.sizes[name] != size:
+            ctx.error(
+                (*path, "roles", role),
+                f"the {role} is a state of size {size}; '{name}' has size {state.sizes[name]}",
+            )
+        else:
+            roles[role] = name
+    return roles
 
 
 def _substeps(model_dt: float | None, world_dt: float) -> int | None:

@@ -39,8 +39,9 @@ Barriers, dynamics and conditions are written as expressions. They are parsed by
 grammar, never executed: only the names, operators and functions below exist.
 
 - numbers (`3`, `0.5`, `1e-6`), `+ - * /`, powers `x^2` or `x**2`, parentheses;
-- vectors `[a, b]`, indexing `v[0]` (negative indexes count from the end); arithmetic on two
-  vectors of equal size is elementwise, a scalar combines with every element;
+- vectors `[a, b]`, indexing `v[0]` (negative indexes count from the end; a scalar, such as
+  a state of size 1, is a vector of one: `theta[0]` is `theta`); arithmetic on two vectors of
+  equal size is elementwise, a scalar combines with every element;
 - agent states `ego.p`, `other.v` (inside a barrier `ego` is the agent that enforces it and
   `other` the neighbour); parameters by bare name; `where:` sub-expressions by name;
 - comparisons `< <= > >= == !=` and `and`, `or`, `not` only as the condition of

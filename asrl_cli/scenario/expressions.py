@@ -673,11 +673,10 @@ class _Builder:
         vector = self.value(node.value)
         index = _int_literal(node.slice)
         assert index is not None  # guaranteed by _Checker
-        if _is_scalar(vector):
-            self.fail(node, "cannot index a scalar; only vectors have elements")
+        # A scalar (e.g. a state of size 1) is a vector of one: theta[0] is theta.
         n = vector.shape[0]
         if not -n <= index < n:
-            shape = _describe(vector)
+            shape = "scalar" if _is_scalar(vector) else _describe(vector)
             self.fail(node.slice, f"index {index} is out of range for a {shape} ({-n}..{n - 1})")
         return vector[index % n]
 

@@ -79,8 +79,40 @@ Sampled = float | Choice | Uniform | UniformInt | Normal
 # ----------------------------------------------------------------------------- dynamics
 
 
+class Roles(Strict):
+    """Which of a model's states the world reads: where a robot is, where it points, how fast.
+
+    A role left out falls back to a conventional name: position `p`, velocity `v` if it has
+    size 2, speed `v` if it has size 1; heading has no default. The built-in models declare
+    theirs (`asrl_cli/model/library/`)."""
+
+    position: str | None = Field(
+        None,
+        description="A state of size 2, the planar position in m: starts, goals, collisions, "
+        "distances and observations use it (navigation and racing need one).",
+    )
+    velocity: str | None = Field(
+        None,
+        description="A state of size 2, the planar velocity in m/s: observed, and held at 0 in "
+        "the nominal MPC's target.",
+    )
+    heading: str | None = Field(
+        None,
+        description="A state of size 1, the heading in rad: navigation starts face the goal, "
+        "racing starts face along the track; its default MPC state weight is 0.",
+    )
+    speed: str | None = Field(
+        None,
+        description="A state of size 1, the forward speed in m/s along the heading: observed "
+        "as a planar velocity when there is no velocity role (racing: the planners' speed).",
+    )
+
+
 class DynamicsModel(Strict):
-    """A dynamics model written in the DSL: named state/input vectors and an ODE per state."""
+    """A dynamics model written in the DSL: named state/input vectors and an ODE per state.
+
+    A state of size 1 is a scalar in expressions and also a vector of one: `theta` and
+    `theta[0]` are the same."""
 
     name: str | None = Field(None, description="Model name (informational).")
     state: dict[str, int] = Field(
@@ -100,6 +132,10 @@ class DynamicsModel(Strict):
         default_factory=dict,
         description="[low, high] per state or input vector. Inputs are bounds of the safety QP "
         "and of every controller; states are clipped after each step.",
+    )
+    roles: Roles = Field(
+        default_factory=Roles,
+        description="Which states are the position, velocity, heading and speed (see Roles).",
     )
     integrator: Literal["euler", "rk4"] = Field("euler", description="Discretisation of `ode`.")
     dt_s: float | None = Field(
@@ -237,8 +273,11 @@ class Nominal(Strict):
     horizon: int = Field(
         12, ge=1, description="MPC horizon in steps (notes 2.5: ego 10, others 12)."
     )
-    state_weights: list[float] = Field(
-        [10.0, 10.0, 1.0, 1.0], description="Diagonal of Q (paper appendix)."
+    state_weights: list[float] | None = Field(
+        None,
+        description="Diagonal of Q, one weight per state component. Default from the model's "
+        "roles: 10 on the position, 0 on the heading, 1 elsewhere (the paper's [10, 10, 1, 1] "
+        "for the double integrator).",
     )
     input_weight: float = Field(0.02, gt=0, description="R = input_weight * I (paper appendix).")
     waypoint_range_m: float = Field(1.0, gt=0, description="Waypoint box half-size (notes 2.5).")

@@ -11,4 +11,5 @@ ode:
 bounds:
   v: ["-v_max", "v_max"]
   a: ["-a_max", "a_max"]
+roles: {position: p, velocity: v}
 integrator: euler

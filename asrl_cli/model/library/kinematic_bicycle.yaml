@@ -12,4 +12,5 @@ bounds:
   v: ["v_min", "v_max"]
   a: ["-a_max", "a_max"]
   beta: ["-beta_max", "beta_max"]
+roles: {position: p, heading: psi, speed: v}
 integrator: rk4

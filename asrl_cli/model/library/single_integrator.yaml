@@ -7,4 +7,5 @@ ode:
   p: "u"
 bounds:
   u: ["-u_max", "u_max"]
+roles: {position: p}
 integrator: euler

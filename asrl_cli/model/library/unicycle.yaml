@@ -11,4 +11,5 @@ bounds:
   v: ["-v_max", "v_max"]
   acc: ["-acc_max", "acc_max"]
   omega: ["-omega_max", "omega_max"]
+roles: {position: p, heading: theta, speed: v}
 integrator: rk4
