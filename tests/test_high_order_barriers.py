@@ -110,8 +110,9 @@ def test_the_order_1_distance_barrier_is_refused_with_the_fix_named(tmp_path):
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 2
     line = SCENARIO.splitlines().index('      h: "dot(dp, dp) - r^2"') + 1
-    assert f"distance.yaml:{line}:10: safety.barriers[0].h: h does not depend on the input" in (
-        result.output
+    assert (
+        f"distance.yaml:{line}:10: safety.barriers[0].h: h(x+) does not depend on the input after one euler"
+        in (result.output)
     )
     assert "Declare order: 2 (the discrete high-order CBF)" in result.output
     assert "integrator: rk4 or sub-steps" in result.output
@@ -159,3 +160,23 @@ def test_inner_terms_are_class_k_forms_checked_at_their_gamma(tmp_path):
     assert result.exit_code == 2 and "2 inner class-K terms for order: 2" in result.output
     ok = "safety.barriers.0.inner=[{form: exponential, rate: 0.1, gamma: 0.5}]"
     assert runner.invoke(app, ["validate", str(path), "--set", ok]).exit_code == 0
+
+
+def test_a_triple_integrator_needs_order_3(tmp_path):
+    """Position under p' = v, v' = w, w' = a with euler: the input reaches it after 3 steps."""
+    triple = """  robot:
+    state: {p: 2, v: 2, w: 2}
+    input: {a: 2}
+    ode: {p: "v", v: "w", w: "a"}
+    bounds: {a: [-4, 4]}
+"""
+    text = SCENARIO.replace("  robot: {model: double_integrator}\n", triple)
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, text))])
+    assert result.exit_code == 2
+    assert "safety.barriers[0].order: h does not depend on the input after 2 euler steps" in (
+        result.output
+    )
+    assert "Declare order: 3" in result.output
+    text = text.replace("order: 2", "order: 3")
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, text))])
+    assert result.exit_code == 0, result.output

@@ -206,11 +206,13 @@ def input_blind_reason(spec: Barrier, h: ca.SX, x_e: ca.SX, model: CompiledModel
     """Why a barrier whose row the input cannot reach is refused, and what helps."""
     if not ca.depends_on(h, x_e):
         return "h does not depend on the ego's state: the filter has nothing to enforce"
-    ahead = "one step" if spec.order == 1 else f"{spec.order} steps"
+    m, method = spec.order, model.integrator
+    ahead = f"h(x+) does not depend on the input after one {method} step"
+    if m > 1:
+        ahead = f"h does not depend on the input after {m} {method} steps"
     return (
-        f"h does not depend on the input {ahead} of {model.dt_s:g} s ({model.integrator}) "
-        f"ahead under the ego's model (its relative degree is above {spec.order}), so its row "
-        f"would constrain nothing. Declare order: {spec.order + 1} (the discrete high-order "
+        f"{ahead} of {model.dt_s:g} s of the ego's model (its relative degree is above {m}), "
+        f"so its row would constrain nothing. Declare order: {m + 1} (the discrete high-order "
         "CBF), or use integrator: rk4 or sub-steps (dynamics dt_s) so the input reaches h sooner"
     )
 
