@@ -105,3 +105,17 @@ def test_tutorial_order_2_barrier_runs_and_its_order_1_form_is_refused(tmp_path)
         re.M,
     ).group(1)
     assert quoted in result.output, result.output
+
+
+def test_tutorial_obstacles_run(tmp_path):
+    """Section 8: obstacles in the world and a barrier per obstacle, under S-CBF and OD-CBF."""
+    (tmp_path / "tutorial_hovercraft.yaml").write_text(tutorial_scenario())
+    path = tmp_path / "tutorial_hovercraft_obstacles.yaml"
+    path.write_text(tutorial_scenario("tutorial_hovercraft_obstacles.yaml"))
+    for flag in ("--gamma", "--od-cbf"):
+        out = tmp_path / flag.strip("-")
+        result = runner.invoke(
+            app,
+            ["eval", "--scenario", str(path), flag, "0.3", "--episodes", "2", "--out", str(out)],
+        )
+        assert result.exit_code == 0, result.output

@@ -21,8 +21,10 @@ from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
 from asrl_cli.safety.small_qp import build_others_filter
 from asrl_cli.worlds.navigation import spawn
+from asrl_cli.worlds.obstacles import Obstacles, place
 
 ROW_FEATURES = 7  # present, dx, dy, dvx, dvy, dgx, dgy
+OBSTACLE_FEATURES = 4  # present, dx, dy, r
 
 
 @dataclass
@@ -43,6 +45,7 @@ class Episode:
     start_distance: float
     target: np.ndarray  # (n, nx) MPC target states: goal position, zero velocity
     owners: np.ndarray  # reactive robots
+    obstacles: Obstacles | None = None  # the world's static obstacles, placed at reset
     steps: int = 0
     min_distance: float = np.inf
 
@@ -68,7 +71,12 @@ class NavigationEnv(gym.Env):
         self.k_neighbours = spec.observation.neighbours
         if self.k_neighbours is None:
             self.k_neighbours = compiled.max_agents - 1
-        obs_dim = 4 + ROW_FEATURES * self.k_neighbours
+        self.n_obstacles = len(self.world.obstacles)
+        self.k_obstacles = spec.observation.obstacles
+        if self.k_obstacles is None:
+            self.k_obstacles = self.n_obstacles
+        self.k_obstacles = min(self.k_obstacles, self.n_obstacles)
+        obs_dim = 4 + ROW_FEATURES * self.k_neighbours + OBSTACLE_FEATURES * self.k_obstacles
         # Finite bounds far beyond anything reachable in an episode (robots at most ~100 m apart).
         bound = np.float32(100.0 * self.world.arena_m)
         self.observation_space = gym.spaces.Box(-bound, bound, shape=(obs_dim,), dtype=np.float32)
@@ -79,9 +87,7 @@ class NavigationEnv(gym.Env):
             self.model.role_slice("heading"),
             self.model.role_slice("speed"),
         )
-        self.rows_per_barrier = [
-            compiled.max_agents - 1 if b.pairwise else 1 for b in compiled.ego_plan.barriers
-        ]
+        self.rows_per_barrier = [self._rows_of(b) for b in compiled.ego_plan.barriers]
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
@@ -94,7 +100,11 @@ class NavigationEnv(gym.Env):
         # neighbour slot (the episode's unused slots are inactive rows).
         self.filter.attach_stage(
             build_rows_function(
-                compiled.ego_plan.barriers, self.model, self.model, compiled.max_agents - 1
+                compiled.ego_plan.barriers,
+                self.model,
+                self.model,
+                compiled.max_agents - 1,
+                self.n_obstacles,
             )
         )
         # Controllers compiled to C once (cached on disk across processes).
@@ -119,6 +129,7 @@ class NavigationEnv(gym.Env):
                     compiled.max_agents - 1,
                     others.gamma,
                     compiled.forms,
+                    self.n_obstacles,
                 )
             )
             if others.barriers
@@ -130,6 +141,12 @@ class NavigationEnv(gym.Env):
         self.last_filter: FilterResult | None = None
         self.qp_log = SolveLog()  # ego QP solve times, for benchmarks
 
+    def _rows_of(self, b) -> int:
+        """QP rows of one barrier: one per neighbour slot, per obstacle, or one."""
+        if b.pairwise:
+            return self.compiled.max_agents - 1
+        return self.n_obstacles if b.per_obstacle else 1
+
     # ------------------------------------------------------------------ reset
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -140,7 +157,8 @@ class NavigationEnv(gym.Env):
         if not 2 <= n <= self.compiled.max_agents:
             raise ValueError(f"n_agents must be in [2, {self.compiled.max_agents}], got {n}")
         spec, model = self.compiled.spec, self.model
-        starts, goals = spawn(rng, n, self.world)
+        obstacles = place(self.world.obstacles, rng, sample) if self.n_obstacles else None
+        starts, goals = spawn(rng, n, self.world, obstacles)
         x = np.zeros((n, model.nx))
         x[:, self._p] = starts
         if self._heading is not None:  # facing the goal
@@ -178,6 +196,7 @@ class NavigationEnv(gym.Env):
             start_distance=float(np.linalg.norm(goals[0] - starts[0])),
             target=target,
             owners=owners,
+            obstacles=obstacles,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
         self.work = self._workspace(self.ep)
@@ -203,18 +222,21 @@ class NavigationEnv(gym.Env):
             "others": (ep.x[1:], ep.target[1:], ep.theta[1:], u_nom[1:]),
         }
         w.ego_params = {name: rows[0] for name, rows in ep.barrier_params.items()}
+        geometry = ep.obstacles.circles.ravel() if ep.obstacles is not None else np.zeros(0)
+        w.obstacle_slots = ep.obstacles.circles if ep.obstacles is not None else np.zeros((0, 3))
+        w.no_params = np.zeros((self.n_obstacles, 0))
         rows = self.filter.nr
         w.h, w.h_next, w.grad = np.zeros(rows), np.zeros(rows), np.zeros((rows, nu))
         w.active = np.zeros(rows, dtype=bool)
         start = 0
         for b, r in zip(self.compiled.ego_plan.barriers, self.rows_per_barrier, strict=True):
-            sl = slice(start, start + (n - 1 if b.pairwise else 1))
+            sl = slice(start, start + (n - 1 if b.pairwise else r))
             w.active[sl] = True
             # Output views into the QP's row arrays: the compiled rows land in place.
             w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
             start += r
         if self.filter.stage is not None:
-            self._bind_stage(ep, w)
+            self._bind_stage(ep, w, geometry)
         # The reactive robots' filters: each sees every other robot in a fixed number of
         # neighbour slots; unused slots point at a far-away dummy row with used = 0.
         owners, m = ep.owners, self.compiled.max_agents - 1
@@ -231,12 +253,13 @@ class NavigationEnv(gym.Env):
         w.nbr_theta = theta_pad[idx].reshape(owners.size, m * theta_pad.shape[1]).copy()
         w.own_x = np.zeros((owners.size, model.nx))
         w.own_theta = ep.theta[owners]
-        names = [b.name for b in self.compiled.others_plan.barriers]
-        w.own_params = (
-            np.hstack([ep.barrier_params[k][owners] for k in names])
-            if names
-            else np.zeros((owners.size, 0))
-        )
+        blocks = [
+            ep.barrier_params[b.name][owners]
+            if not b.per_obstacle
+            else np.hstack([ep.barrier_params[b.name][owners], np.tile(geometry, (owners.size, 1))])
+            for b in self.compiled.others_plan.barriers
+        ]
+        w.own_params = np.hstack(blocks) if blocks else np.zeros((owners.size, 0))
         w.own_used = (idx < n).astype(float)
         w.own_lo, w.own_hi = ep.u_lo[owners], ep.u_hi[owners]
         w.own_u, w.own_sol = np.zeros((owners.size, nu)), np.zeros((owners.size, nu))
@@ -342,6 +365,8 @@ class NavigationEnv(gym.Env):
         closest = math.sqrt(float((rel * rel).sum(axis=1).min()))
         ep.min_distance = min(ep.min_distance, closest)
         collided = closest < self.world.collision_distance_m
+        if ep.obstacles is not None and not collided:
+            collided = ep.obstacles.contains(p[0])
         p0 = ep.x[0, self._p]
         d_after = math.hypot(p0[0] - gx, p0[1] - gy)
         reached = d_after < self.world.goal_tolerance_m
@@ -360,16 +385,22 @@ class NavigationEnv(gym.Env):
             self._mpc[role].batch(x, target, theta, q, r, out=[out])
         np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
 
-    def _bind_stage(self, ep: Episode, w: _Workspace) -> None:
+    def _bind_stage(self, ep: Episode, w: _Workspace, geometry: np.ndarray) -> None:
         """The stage's row inputs: the neighbours in max_agents - 1 slots (unused ones far
-        away, their rows inactive), refreshed in place before each filter call."""
+        away, their rows inactive), refreshed in place before each filter call; obstacle
+        barriers carry the obstacles in their params block."""
         m, nx = self.compiled.max_agents - 1, self.model.nx
         w.slot_x = np.zeros((m, nx))
         w.slot_x[:, self._p] = 1e4
         theta_slots = np.tile(ep.theta[0], (m, 1))
         theta_slots[: ep.n - 1] = ep.theta[1:]
         barriers = self.compiled.ego_plan.barriers
-        params = [w.ego_params[b.name] for b in barriers]
+        params = [
+            np.concatenate([w.ego_params[b.name], geometry])
+            if b.per_obstacle
+            else w.ego_params[b.name]
+            for b in barriers
+        ]
         self.filter.stage.bind(
             w.x0,
             w.slot_x.reshape(-1),
@@ -407,7 +438,10 @@ class NavigationEnv(gym.Env):
         """The ego's barrier rows linearised at u_lin, written into the QP's row buffers."""
         ep, w = self.ep, self.work
         for b, out in zip(self.compiled.ego_plan.barriers, w.ego_row_views, strict=True):
-            xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
+            if b.per_obstacle:
+                xo, to = w.obstacle_slots, w.no_params
+            else:
+                xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
             b.rows_batch(w.x0, u_lin, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
 
     def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
@@ -451,6 +485,15 @@ class NavigationEnv(gym.Env):
                 ]
             )
             obs[4 : 4 + rows.size] = rows.ravel()
+        if self.k_obstacles:
+            circles = ep.obstacles.circles
+            gap = ep.obstacles.signed_distance(p[0])[0]
+            order = np.argsort(gap)[: self.k_obstacles]
+            rows = np.column_stack(
+                [np.ones(order.size), circles[order, :2] - p[0], circles[order, 2]]
+            )
+            start = 4 + ROW_FEATURES * self.k_neighbours
+            obs[start : start + rows.size] = rows.ravel()
         return obs
 
     def _planar_velocity(self, x: np.ndarray) -> np.ndarray:
@@ -491,6 +534,8 @@ class _Workspace:
     grad: np.ndarray | None = None
     active: np.ndarray | None = None
     slot_x: np.ndarray | None = None  # the ego stage's neighbour slots (NavigationEnv._bind_stage)
+    obstacle_slots: np.ndarray | None = None  # (k, 3) obstacles, the "other" of obstacle rows
+    no_params: np.ndarray | None = None  # (k, 0): obstacles have no params
     # the reactive robots' filters
     nbr_idx: np.ndarray | None = None
     x_pad: np.ndarray | None = None

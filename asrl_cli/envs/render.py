@@ -10,7 +10,8 @@ import numpy as np  # noqa: E402
 
 
 def draw_navigation(env, size_px: int = 480) -> np.ndarray:
-    """RGB frame: robots, their goals, the ego's safe distance and collision radius."""
+    """RGB frame: obstacles, robots, their goals, the ego's safe distance and collision
+    radius."""
     ep, world = env.ep, env.world
     p = ep.x[:, env._p]
     fig = plt.figure(figsize=(size_px / 100, size_px / 100), dpi=100)
@@ -24,6 +25,16 @@ def draw_navigation(env, size_px: int = 480) -> np.ndarray:
     ax.add_patch(
         plt.Rectangle((0, 0), world.arena_m, world.arena_m, fill=False, ls=":", color="0.6")
     )
+    if ep.obstacles is not None:  # static obstacles, grey
+        circles = ep.obstacles.circles
+        for j, polygon in enumerate(ep.obstacles.polygons):
+            shape = (
+                plt.Circle(circles[j, :2], circles[j, 2])
+                if polygon is None
+                else plt.Polygon(polygon, closed=True)
+            )
+            shape.set(color="0.35", alpha=0.6)
+            ax.add_patch(shape)
     d_s = env._others_param("D_s")
     for i in range(ep.n):
         colour = "tab:blue" if i == 0 else ("tab:red" if ep.reactive[i] else "tab:gray")

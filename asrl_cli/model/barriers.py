@@ -27,6 +27,8 @@ from asrl_cli.model.native import NativeFunction
 from asrl_cli.scenario.expressions import Namespace
 from asrl_cli.scenario.schema import Barrier, InnerClassK
 
+OBSTACLE_SIZE = 3  # an obstacle as barriers see it: centre x, y and radius
+
 
 @dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
 class CompiledBarrier:
@@ -46,6 +48,7 @@ class CompiledBarrier:
     )  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
     affine_in_u: bool  # h(f(x, u)) affine in u: the linearised row is exact
     order: int = 1  # above 1: the rows (and FilterResult.h) are those of psi_(order-1)
+    per_obstacle: bool = False  # one row per static obstacle: x_other is its [x, y, r]
 
     def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
         theta = self.param_defaults.copy()
@@ -93,18 +96,24 @@ def compile_barrier(
     path: tuple,
 ) -> CompiledBarrier | None:
     """Compile h and its one-step-ahead row for the safety QP."""
+    per_obstacle = spec.for_each == "obstacle"
     x_e = ca.SX.sym("ego", ego_model.nx)
-    x_o = ca.SX.sym("other", other_model.nx)
+    # An obstacle is [x, y, r] and does not move; it has no params.
+    x_o = (
+        ca.SX.sym("obstacle", OBSTACLE_SIZE) if per_obstacle else ca.SX.sym("other", other_model.nx)
+    )
     u = ca.SX.sym("u", ego_model.nu)
     names = list(spec.params)
     theta_b = ca.SX.sym("params", len(names))
     theta_e = ca.SX.sym("ego_params", len(ego_model.param_names))
-    theta_o = ca.SX.sym("other_params", len(other_model.param_names))
+    theta_o = ca.SX.sym("other_params", 0 if per_obstacle else len(other_model.param_names))
 
     def h_of(xe: ca.SX, xo: ca.SX) -> ca.SX | None:
         objects = {"ego": agent_namespace(ego_model, xe)}
         if spec.for_each == "other":
             objects["other"] = agent_namespace(other_model, xo)
+        elif per_obstacle:
+            objects["obstacle"] = {"p": xo[0:2], "r": xo[2]}
         ns = Namespace(values={n: theta_b[i] for i, n in enumerate(names)}, objects=objects)
         ns = ctx.where((*path, "where"), dict(spec.where), ns)
         if ns is None:
@@ -120,7 +129,7 @@ def compile_barrier(
     if h is None or len(ctx.problems) > n_before:
         return None
     x_e_next = ego_model.step_fn(x_e, u, theta_e)
-    if other_prediction == "static":
+    if other_prediction == "static" or per_obstacle:
         x_o_next = x_o
     else:
         x_o_next = other_model.step_fn(x_o, ca.DM.zeros(other_model.nu), theta_o)
@@ -151,6 +160,7 @@ def compile_barrier(
         row_fn=row_fn,
         affine_in_u=not ca.depends_on(grad, u),
         order=spec.order,
+        per_obstacle=per_obstacle,
     )
 
 
@@ -217,34 +227,61 @@ def input_blind_reason(spec: Barrier, h: ca.SX, x_e: ca.SX, model: CompiledModel
     )
 
 
+def param_size(b: CompiledBarrier, n_obstacles: int) -> int:
+    """Length of a barrier's block of a rows function's `params`: its own params, then, for an
+    obstacle barrier, every obstacle's [x, y, r] (obstacles are fixed within an episode)."""
+    return len(b.param_names) + (OBSTACLE_SIZE * n_obstacles if b.per_obstacle else 0)
+
+
+def row_slots(b: CompiledBarrier, block, x, theta, others, n_obstacles: int):
+    """(own params, [(x_other, theta_other, slot)]) of barrier b's rows: a pairwise barrier
+    per neighbour slot of `others` = (X_others, Theta_others, nx, n_params, count), slot its
+    index; an obstacle barrier per obstacle in `block`; a single barrier once, with the agent
+    itself as "other" (slot None for both)."""
+    if b.per_obstacle:
+        own, geometry = block[: len(b.param_names)], block[len(b.param_names) :]
+        empty = ca.SX.sym("none", 0)
+        rows = [
+            (geometry[j * OBSTACLE_SIZE : (j + 1) * OBSTACLE_SIZE], empty, None)
+            for j in range(n_obstacles)
+        ]
+        return own, rows
+    if not b.pairwise:
+        return block, [(x, theta, None)]
+    xo, to, nxo, npo, count = others
+    rows = [(xo[j * nxo : (j + 1) * nxo], to[j * npo : (j + 1) * npo], j) for j in range(count)]
+    return block, rows
+
+
 def build_rows_function(
-    barriers: list[CompiledBarrier], model: CompiledModel, other_model: CompiledModel, n_others: int
+    barriers: list[CompiledBarrier],
+    model: CompiledModel,
+    other_model: CompiledModel,
+    n_others: int,
+    n_obstacles: int = 0,
 ) -> ca.Function:
     """All of an agent's barrier rows in one function: every pairwise barrier against
-    `n_others` neighbour slots, every single barrier once, in that barrier order.
+    `n_others` neighbour slots, every obstacle barrier against the `n_obstacles` obstacles,
+    every single barrier once, in that barrier order.
 
     (x, u, X_others, theta, Theta_others, params) -> (h, h_next, grad) with X_others /
-    Theta_others row by row and params the barriers' params concatenated; grad is rows x nu
-    (row-major when flattened by NativeFunction: column-major of its transpose)."""
+    Theta_others row by row and params the barriers' blocks concatenated (`param_size`); grad is
+    rows x nu (row-major when flattened by NativeFunction: column-major of its transpose)."""
     nx, nu, npo = model.nx, model.nu, len(other_model.param_names)
     x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
     xo, to = ca.SX.sym("X_others", n_others * other_model.nx), ca.SX.sym("Theta", n_others * npo)
     theta = ca.SX.sym("theta", len(model.param_names))
-    sizes = [len(b.param_names) for b in barriers]
+    sizes = [param_size(b, n_obstacles) for b in barriers]
     params = ca.SX.sym("params", sum(sizes))
+    others = (xo, to, other_model.nx, npo, n_others)
     hs, hns, grads = [], [], []
     start = 0
     for b, size in zip(barriers, sizes, strict=True):
         pb = params[start : start + size]
         start += size
-        slots = range(n_others) if b.pairwise else [None]
-        for j in slots:
-            if j is None:  # a single barrier: "other" is the agent itself
-                xo_j, to_j = x, theta
-            else:
-                xo_j = xo[j * other_model.nx : (j + 1) * other_model.nx]
-                to_j = to[j * npo : (j + 1) * npo]
-            h, hn, g = b.row_fn(x, u, xo_j, pb, theta, to_j)
+        own, rows = row_slots(b, pb, x, theta, others, n_obstacles)
+        for xo_j, to_j, _ in rows:
+            h, hn, g = b.row_fn(x, u, xo_j, own, theta, to_j)
             hs.append(h)
             hns.append(hn)
             grads.append(g.T)

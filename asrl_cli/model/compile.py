@@ -169,12 +169,11 @@ def compile_scenario(loaded: LoadedScenario):
         role: _plan(getattr(spec.agents, role), role, barriers, by_name, ctx)
         for role in ("ego", "others")
     }
-    for j, b in enumerate(plans["others"].barriers):
-        if not b.pairwise:
+    for i, b in enumerate(spec.safety.barriers):
+        if b.for_each == "obstacle" and not world.obstacles:
             ctx.error(
-                ("agents", "others", "safety", "barriers", j),
-                f"barrier '{b.name}' is not `for_each: other`: the other robots' filters "
-                "take pairwise barriers only",
+                ("safety", "barriers", i, "for_each"),
+                "for_each: obstacle, but the world has no obstacles (world.obstacles)",
             )
     if plans["others"].barriers and plans["others"].gamma is None:
         ctx.error(("agents", "others", "safety"), "others enforce barriers: set their `gamma`")

@@ -120,6 +120,12 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         )
         if compiled is not None:
             barriers[b.name] = compiled
+    for i, b in enumerate(spec.safety.barriers):
+        if b.for_each == "obstacle":
+            ctx.error(
+                ("safety", "barriers", i, "for_each"),
+                "for_each: obstacle: racing worlds have no obstacles (navigation worlds do)",
+            )
     plan = _plan(agents.ego, "ego", barriers, by_name, ctx)
     groups = list(dict.fromkeys(b.group for b in plan.barriers))
     if not agents.ego.safety.barriers:

@@ -18,6 +18,8 @@ from itertools import combinations
 
 import casadi as ca
 
+from asrl_cli.model.barriers import param_size, row_slots
+
 FEAS_TOL = 1e-9
 BIG = 1e30
 
@@ -43,39 +45,44 @@ def build_projection(n_inputs: int, n_rows: int) -> ca.Function:
 
 
 def build_others_filter(
-    barriers, model, n_neighbours: int, gamma: float, forms: dict | None = None
+    barriers,
+    model,
+    n_neighbours: int,
+    gamma: float,
+    forms: dict | None = None,
+    n_obstacles: int = 0,
 ) -> ca.Function:
-    """One robot's whole CBF filter as one function: its barrier rows against every neighbour
-    slot (pairwise barriers, fixed gamma) and their exact projection. A barrier whose gamma
-    group has a non-linear form in `forms` (group -> CompiledForm) uses h - alpha(h) for its
-    rows' (1 - gamma) h.
+    """One robot's whole CBF filter as one function: its barrier rows (pairwise ones against
+    every neighbour slot, obstacle ones against every obstacle, single ones once; fixed gamma)
+    and their exact projection. A barrier whose gamma group has a non-linear form in `forms`
+    (group -> CompiledForm) uses h - alpha(h) for its rows' (1 - gamma) h.
 
     (x, u_nom, X_others, theta, Theta_others, params, used, lo, hi) -> (u, feasible), with
     X_others / Theta_others the neighbours' states / params row by row (n_neighbours of each,
     unused slots padded with any finite state and used = 0) and params the robot's barrier
-    params, concatenated over `barriers`."""
+    blocks, concatenated over `barriers` (`param_size`: obstacle barriers carry the obstacles)."""
     nx, nu, npar = model.nx, model.nu, len(model.param_names)
     x, u_nom = ca.SX.sym("x", nx), ca.SX.sym("u_nom", nu)
     xo = ca.SX.sym("X_others", n_neighbours * nx)
     theta, to = ca.SX.sym("theta", npar), ca.SX.sym("Theta_others", n_neighbours * npar)
-    sizes = [len(b.param_names) for b in barriers]
+    sizes = [param_size(b, n_obstacles) for b in barriers]
     params = ca.SX.sym("params", sum(sizes))
     used_in = ca.SX.sym("used", n_neighbours)
     lo, hi = ca.SX.sym("lo", nu), ca.SX.sym("hi", nu)
+    others = (xo, to, nx, npar, n_neighbours)
     rows, rhs, used = [], [], []
     start = 0
     for b, size in zip(barriers, sizes, strict=True):
         pb = params[start : start + size]
         start += size
         form = (forms or {}).get(b.group)
-        for j in range(n_neighbours):
-            h, h_next, grad = b.row_fn(
-                x, u_nom, xo[j * nx : (j + 1) * nx], pb, theta, to[j * npar : (j + 1) * npar]
-            )
+        own, slots = row_slots(b, pb, x, theta, others, n_obstacles)
+        for xo_j, to_j, j in slots:
+            h, h_next, grad = b.row_fn(x, u_nom, xo_j, own, theta, to_j)
             rows.append(grad.T)
             kept = (1 - gamma) * h if form is None or form.linear else h - form.saturated(h, gamma)
             rhs.append(kept - h_next + ca.dot(grad, u_nom))
-            used.append(used_in[j])
+            used.append(ca.SX(1) if j is None else used_in[j])
     u, feasible = projection(u_nom, ca.vertcat(*rows), ca.vertcat(*rhs), ca.vertcat(*used), lo, hi)
     return ca.Function(
         "others_filter", [x, u_nom, xo, theta, to, params, used_in, lo, hi], [u, feasible]

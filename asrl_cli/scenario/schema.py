@@ -157,6 +157,30 @@ class DynamicsRef(Strict):
 # ----------------------------------------------------------------------------- world
 
 
+class CircleObstacle(Strict):
+    """A disc no robot may enter: the ego's centre inside it is a collision."""
+
+    p: tuple[Sampled, Sampled] = Field(
+        description="Centre [x, y] in m; each a number or a distribution drawn per episode."
+    )
+    r: Sampled = Field(description="Radius in m (grow it by the robot's size), drawn per episode.")
+
+
+class PolygonObstacle(Strict):
+    """A polygon no robot may enter, e.g. a keep-out zone. In barriers it is its bounding circle
+    (`obstacle.p` the vertices' mean, `obstacle.r` the farthest vertex from it)."""
+
+    polygon: list[tuple[float, float]] = Field(
+        min_length=3, description="Vertices [[x, y], ...] in m, in order (either direction)."
+    )
+    offset: tuple[Sampled, Sampled] = Field(
+        (0.0, 0.0), description="Shift [dx, dy] of every vertex, drawn per episode."
+    )
+
+
+Obstacle = CircleObstacle | PolygonObstacle
+
+
 class NavigationWorld(Strict):
     """The paper's multi-robot navigation plane (reference notes section 2)."""
 
@@ -190,6 +214,15 @@ class NavigationWorld(Strict):
         0.001, ge=0, description="Every robot's input gets U(-n/2, n/2) noise (notes 2.1)."
     )
     sample_tries: int = Field(100, ge=1, description="Rejection-sampling tries per start/goal.")
+    obstacles: list[Obstacle] = Field(
+        default_factory=list,
+        description="Static obstacles, placed per episode: drawn in renders, observed (see "
+        "observation.obstacles), an ego inside one collides, and barriers with `for_each: "
+        "obstacle` get one row per obstacle.",
+    )
+    obstacle_clearance_m: float = Field(
+        1.0, ge=0, description="Starts and goals lie at least this far outside every obstacle."
+    )
 
 
 class RacingStart(Strict):
@@ -450,8 +483,9 @@ class InnerClassK(ClassKForm):
 class Barrier(Strict):
     """A control barrier function h >= 0 on the safe set, written as an expression.
 
-    Inside `h`, `ego` is the agent that enforces the barrier and `other` the neighbour when
-    `for_each: other` is set. The filter enforces h(x+) >= h(x) - alpha(h(x)), with the
+    Inside `h`, `ego` is the agent that enforces the barrier, `other` the neighbour when
+    `for_each: other` is set, and `obstacle` (`obstacle.p`, `obstacle.r`) the static obstacle
+    with `for_each: obstacle`. The filter enforces h(x+) >= h(x) - alpha(h(x)), with the
     class-K form alpha of the barrier's gamma group (linear: alpha(h) = gamma * h)."""
 
     name: str = Field(description="Name used by agents' safety.barriers and in diagnostics.")
@@ -460,8 +494,11 @@ class Barrier(Strict):
         default_factory=dict, description="Named sub-expressions, evaluated in order."
     )
     params: dict[str, float] = Field(default_factory=dict, description="Default parameter values.")
-    for_each: Literal["other"] | None = Field(
-        None, description="'other': one constraint per neighbour; omitted: a single constraint."
+    for_each: Literal["other", "obstacle"] | None = Field(
+        None,
+        description="'other': one constraint per neighbour; 'obstacle': one per static obstacle "
+        "of the world, which `h` reads as `obstacle.p` (centre) and `obstacle.r` (radius); "
+        "omitted: a single constraint.",
     )
     gamma: str = Field("default", description="The gamma group (safety dimension) it belongs to.")
     order: int = Field(
@@ -584,6 +621,12 @@ class Observation(Strict):
         description="k closest agents observed (default: navigation max_agents - 1, racing "
         "max_count; racing orders opponents by track distance). Rows are zero-padded and carry "
         "a 1/0 presence flag.",
+    )
+    obstacles: int | None = Field(
+        None,
+        ge=0,
+        description="Navigation: k closest obstacles observed as rows [present, dx, dy, r] "
+        "after the neighbours (default: all of world.obstacles; none without obstacles).",
     )
 
 
