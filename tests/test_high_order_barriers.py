@@ -110,10 +110,8 @@ def test_the_order_1_distance_barrier_is_refused_with_the_fix_named(tmp_path):
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 2
     line = SCENARIO.splitlines().index('      h: "dot(dp, dp) - r^2"') + 1
-    assert (
-        f"distance.yaml:{line}:10: safety.barriers[0].h: h(x+) does not depend on the input after one euler"
-        in (result.output)
-    )
+    where = f"distance.yaml:{line}:10: safety.barriers[0].h: "
+    assert where + "h(x+) does not depend on the input after one euler" in result.output
     assert "Declare order: 2 (the discrete high-order CBF)" in result.output
     assert "integrator: rk4 or sub-steps" in result.output
 
