@@ -189,7 +189,7 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     for b, rows in zip(compiled.ego_plan.barriers, env.rows_per_barrier, strict=True):
         affine = "yes: rows are exact" if b.affine_in_u else "no: linearised (see sqp_iterations)"
         nodes = str(b.value_fn.n_nodes())
-        per = "neighbour" if b.pairwise else "ego"
+        per = "neighbour" if b.pairwise else ("obstacle" if b.per_obstacle else "ego")
         bt.add_row(b.name, b.group, per, str(rows), nodes, affine)
     console.print(bt)
     for b in compiled.ego_plan.barriers:
