@@ -94,7 +94,7 @@ class NavigationEnv(gym.Env):
             compiled.ego_plan.barriers,
             self.rows_per_barrier,
             compiled.gamma_groups,
-            compiled.forms,
+            forms=compiled.forms,
         )
         # The ego's SQP iterations as compiled calls: every barrier row against every
         # neighbour slot (the episode's unused slots are inactive rows).
@@ -128,8 +128,8 @@ class NavigationEnv(gym.Env):
                     self.model,
                     compiled.max_agents - 1,
                     others.gamma,
-                    compiled.forms,
-                    self.n_obstacles,
+                    forms=compiled.forms,
+                    n_obstacles=self.n_obstacles,
                 )
             )
             if others.barriers

@@ -118,7 +118,7 @@ class RacingEnv(gym.Env):
             compiled.ego_plan.barriers,
             self.rows_per_barrier,
             compiled.gamma_groups,
-            compiled.forms,
+            forms=compiled.forms,
         )
         # Every barrier row of the ego in one compiled call (walls, and opponents in slots).
         rows = build_rows_function(
