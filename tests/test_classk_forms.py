@@ -42,7 +42,7 @@ def _invariance_run(overrides: list[str], mode: str, seed: int, checks: int) -> 
     model, b = compiled.model, compiled.ego_plan.barriers[0]
     k = 3
     filt = SafetyFilter.for_barriers(
-        compiled.spec.safety, model.nu, [b], [k], compiled.gamma_groups, compiled.forms
+        compiled.spec.safety, model.nu, [b], [k], compiled.gamma_groups, forms=compiled.forms
     )
     assert (filt.decay is None) == ("safety.class_k.form=linear" in overrides)
     theta = model.params({"kd": 0.04, "ka": 0.1})  # the filter's model is the true one here
@@ -105,7 +105,7 @@ def test_a_nonlinear_form_changes_the_filter_and_linear_keeps_it():
     gamma = np.array([0.4])
     filters = [
         SafetyFilter.for_barriers(
-            c.spec.safety, 2, c.ego_plan.barriers, [3], c.gamma_groups, c.forms
+            c.spec.safety, 2, c.ego_plan.barriers, [3], c.gamma_groups, forms=c.forms
         )
         for c in (linear, other)
     ]

@@ -119,3 +119,13 @@ def test_tutorial_obstacles_run(tmp_path):
             ["eval", "--scenario", str(path), flag, "0.3", "--episodes", "2", "--out", str(out)],
         )
         assert result.exit_code == 0, result.output
+
+
+def test_docs_replaces_an_existing_reference(tmp_path):
+    """`asrl docs` rewrites the file it is pointed at (an existing file is an output to replace,
+    not a directory in the way)."""
+    out = tmp_path / "dsl.md"
+    out.write_text("stale\n")
+    result = CliRunner().invoke(app, ["docs", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.read_text() == generate()

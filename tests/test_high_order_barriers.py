@@ -61,7 +61,7 @@ def test_order_2_distance_barrier_keeps_h_nonnegative_on_feasible_steps(tmp_path
     assert b.order == 2 and not b.affine_in_u  # quadratic in u: linearised (convex: a bound)
     k = 3
     filt = SafetyFilter.for_barriers(
-        compiled.spec.safety, model.nu, [b], [k], compiled.gamma_groups, compiled.forms
+        compiled.spec.safety, model.nu, [b], [k], compiled.gamma_groups, forms=compiled.forms
     )
     theta = model.param_defaults
     _, _, u_lo, u_hi = model.bounds(theta)

@@ -134,7 +134,7 @@ def test_a_robot_driven_at_an_obstacle_never_enters_it_on_feasible_steps(tmp_pat
     theta = model.params({"kd": 0.04, "ka": 0.1})
     _, _, u_lo, u_hi = model.bounds(theta)
     filt = SafetyFilter.for_barriers(
-        compiled.spec.safety, model.nu, [b], [3], ["obstacles"], compiled.forms
+        compiled.spec.safety, model.nu, [b], [3], ["obstacles"], forms=compiled.forms
     )
     filt.set_input_bounds(u_lo, u_hi)
     rng = np.random.default_rng(4)

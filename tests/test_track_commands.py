@@ -58,7 +58,8 @@ def test_import_track_round_trip(tmp_path: Path) -> None:
     summary = import_track(csv, tmp_path / "out" / "circle.yaml")
     assert summary["yaml"] == str(tmp_path / "out" / "circle.yaml")
     assert summary["name"] == "circle"
-    assert summary["points"] == 120
+    assert summary["points_read"] == 120
+    assert summary["fit_max_deviation_m"] < 1e-3  # noise-free: the fit keeps the points
     assert summary["length_m"] == pytest.approx(2 * np.pi * 10.0, rel=1e-3)
     assert summary["width_min_m"] == pytest.approx(2.0)
     assert summary["width_max_m"] == pytest.approx(2.0)
@@ -107,3 +108,13 @@ def test_bad_track_file_names_file(tmp_path: Path) -> None:
     ):
         with pytest.raises(TrackError, match="bad.yaml"):
             call()
+
+
+def test_show_track_draws_a_track_whose_raceline_failed(tmp_path: Path, caplog) -> None:
+    # A margin wider than the half-width leaves the QP nothing to do: the raceline falls back
+    # to the middle of the track, with a warning, and the track is still drawn.
+    out = show_track(TRACKS_DIR / "oval.yaml", tmp_path / "oval.png", raceline_margin_m=1.5)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "leaves no room" in caplog.text and "the raceline is the centerline" in caplog.text
+    summary = compute_raceline(TRACKS_DIR / "oval.yaml", margin_m=1.5)
+    assert summary["status"] == "centerline"

@@ -13,12 +13,14 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from asrl_cli.behaviours.constrained_mpc import ConstrainedMpc
 from asrl_cli.behaviours.mpc import build_lq_mpc
 from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import CompiledScenario, sample
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
+from asrl_cli.safety.objective import build_state_target
 from asrl_cli.safety.small_qp import build_others_filter
 from asrl_cli.worlds.navigation import spawn
 from asrl_cli.worlds.obstacles import Obstacles, place
@@ -88,12 +90,18 @@ class NavigationEnv(gym.Env):
             self.model.role_slice("speed"),
         )
         self.rows_per_barrier = [self._rows_of(b) for b in compiled.ego_plan.barriers]
+        # The ego's bounded, actuated states (its velocity): each step's input bounds where
+        # each is affine in one input (the shipped robots), else rows after the barrier rows.
+        bounds = compiled.state_bounds
+        self._box = bounds if bounds is not None and bounds.folds_into_box else None
+        self._bounds = bounds if bounds is not None and self._box is None else None
         self.filter = SafetyFilter.for_barriers(
             spec.safety,
             self.model.nu,
             compiled.ego_plan.barriers,
             self.rows_per_barrier,
             compiled.gamma_groups,
+            bound_rows=self._bounds.n_rows if self._bounds else 0,
             forms=compiled.forms,
         )
         # The ego's SQP iterations as compiled calls: every barrier row against every
@@ -101,10 +109,11 @@ class NavigationEnv(gym.Env):
         self.filter.attach_stage(
             build_rows_function(
                 compiled.ego_plan.barriers,
-                self.model,
+                compiled.filter_model,
                 self.model,
                 compiled.max_agents - 1,
                 self.n_obstacles,
+                bounds=self._bounds,
             )
         )
         # Controllers compiled to C once (cached on disk across processes).
@@ -112,6 +121,13 @@ class NavigationEnv(gym.Env):
         self._mpc = {
             role: NativeFunction(build_lq_mpc(self.model, getattr(agents, role).nominal.horizon))
             for role in ("ego", "others")
+        }
+        # nominal.constrained: the bounds hold over the horizon (the Riccati input is its
+        # fallback where osqp fails)
+        self._constrained = {
+            role: ConstrainedMpc(self.model, getattr(agents, role).nominal.horizon)
+            for role in ("ego", "others")
+            if getattr(agents, role).nominal.constrained
         }
         self._mpc_weights = {
             role: (
@@ -136,7 +152,14 @@ class NavigationEnv(gym.Env):
             else None
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
+        exact = exact and (self._bounds is None or self._bounds.affine_in_u)
         self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
+        # objective predicted_state: the QP's target is the input with which the filter model
+        # reaches the MPC's predicted next state (safety/objective.py)
+        self._state_target = None
+        if ego.safety.objective == "predicted_state":
+            target = build_state_target(self.model, compiled.filter_model)
+            self._state_target = NativeFunction(target)
         self.ep: Episode | None = None
         self.last_filter: FilterResult | None = None
         self.qp_log = SolveLog()  # ego QP solve times, for benchmarks
@@ -170,9 +193,7 @@ class NavigationEnv(gym.Env):
             theta[i] = model.params(
                 {k: sample(v, rng) for k, v in spec.agents.others.params.items()}
             )
-        theta_filter = theta[0].copy()
-        for k, v in self.compiled.ego_plan.filter_params.items():
-            theta_filter[model.param_names.index(k)] = v
+        theta_filter = self.compiled.ego_plan.filter_theta(model, theta[0])
         bounds = [model.bounds(t) for t in theta]
         x_lo, x_hi, u_lo, u_hi = (np.stack([b[i] for b in bounds]) for i in range(4))
         barrier_params, reactive = self._draw_barrier_params(n, rng)
@@ -199,6 +220,9 @@ class NavigationEnv(gym.Env):
             obstacles=obstacles,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
+        for role, mpc in self._constrained.items():
+            rows = slice(0, 1) if role == "ego" else slice(1, n)
+            mpc.reset(x_lo[rows], x_hi[rows], u_lo[rows], u_hi[rows])
         self.work = self._workspace(self.ep)
         self.last_filter = None
         return self._observe(), {"n_agents": n, "d_s_others": self._others_param("D_s")}
@@ -210,6 +234,7 @@ class NavigationEnv(gym.Env):
         u_nom = np.zeros((n, nu))
         w = _Workspace(
             u_nom=u_nom,
+            u_target=np.zeros((1, nu)),
             u=np.zeros((n, nu)),
             x0=ep.x[0],
             u_nom0=u_nom[0],
@@ -235,6 +260,11 @@ class NavigationEnv(gym.Env):
             # Output views into the QP's row arrays: the compiled rows land in place.
             w.ego_row_views.append([w.h[sl, None], w.h_next[sl, None], w.grad[sl]])
             start += r
+        if self._bounds is not None:  # rows of an infinite bound stay off
+            sl = slice(start, rows)
+            w.active[sl] = self._bounds.finite(ep.theta_filter)
+            w.bound_views = [w.h[None, sl], w.h_next[None, sl], w.grad[sl].reshape(1, -1)]
+        w.box = [np.zeros((1, nu)), np.zeros((1, nu)), np.zeros((1, 1))]
         if self.filter.stage is not None:
             self._bind_stage(ep, w, geometry)
         # The reactive robots' filters: each sees every other robot in a fixed number of
@@ -270,13 +300,17 @@ class NavigationEnv(gym.Env):
         """Barrier params per robot (row 0 the ego), and which other robots filter at all."""
         ego_plan, others_plan = self.compiled.ego_plan, self.compiled.others_plan
         params = {}
-        for b in dict.fromkeys(ego_plan.barriers + others_plan.barriers):
-            rows = np.tile(b.param_defaults, (n, 1))
-            if b in ego_plan.barriers:
-                rows[0] = ego_plan.draw(b, rng)
-            if b in others_plan.barriers:
-                rows[1:] = [others_plan.draw(b, rng) for _ in range(n - 1)]
-            params[b.name] = rows
+        # By name: the ego's and the others' compiled barriers differ where their prediction
+        # models do (safety.filter_dynamics, barrier_model), their params do not.
+        ego_b = {b.name: b for b in ego_plan.barriers}
+        others_b = {b.name: b for b in others_plan.barriers}
+        for name in dict.fromkeys([*ego_b, *others_b]):
+            rows = np.tile((ego_b.get(name) or others_b[name]).param_defaults, (n, 1))
+            if name in ego_b:
+                rows[0] = ego_plan.draw(ego_b[name], rng)
+            if name in others_b:
+                rows[1:] = [others_plan.draw(others_b[name], rng) for _ in range(n - 1)]
+            params[name] = rows
         reactive = np.zeros(n, dtype=bool)
         if others_plan.barriers:
             first = params[others_plan.barriers[0].name]
@@ -384,6 +418,10 @@ class NavigationEnv(gym.Env):
             q, r = self._mpc_weights[role]
             self._mpc[role].batch(x, target, theta, q, r, out=[out])
         np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
+        for role, mpc in self._constrained.items():
+            x, target, theta, out = w.mpc_views[role]
+            q, r = self._mpc_weights[role]
+            mpc.solve(x, target, theta, q, r, fallback=out.copy(), out=out)
 
     def _bind_stage(self, ep: Episode, w: _Workspace, geometry: np.ndarray) -> None:
         """The stage's row inputs: the neighbours in max_agents - 1 slots (unused ones far
@@ -443,6 +481,8 @@ class NavigationEnv(gym.Env):
             else:
                 xo, to = (w.x_nbrs, w.theta_nbrs) if b.pairwise else (w.x0, w.theta0)
             b.rows_batch(w.x0, u_lin, xo, w.ego_params[b.name], ep.theta_filter, to, out=out)
+        if self._bounds is not None:
+            self._bounds.native_rows.batch(w.x0, u_lin, ep.theta_filter, out=w.bound_views)
 
     def _filter_ego(self, gamma: np.ndarray) -> FilterResult:
         ep, w = self.ep, self.work
@@ -456,10 +496,20 @@ class NavigationEnv(gym.Env):
 
         if w.slot_x is not None:
             w.slot_x[: ep.n - 1] = ep.x[1:]  # the stage's neighbour slots
+        target = w.u_nom0
+        if self._state_target is not None:
+            out = [w.u_target]
+            self._state_target.batch(w.x0, w.u_nom0, w.theta0, ep.theta_filter, out=out)
+            target = w.u_target[0]
+
+        box = None
+        if self._box is not None:  # this step's input bounds from the state bounds
+            self._box.native_box.batch(w.x0, ep.theta_filter, out=w.box)
+            box = (w.box[0][0], w.box[1][0], w.box[2][0, 0] > 0.5)
 
         # SQP refinement only for barriers that are not affine in u (exact rows need none).
         res = self.filter.solve_sqp(
-            w.u_nom0, rows_at, gamma, self._sqp_iterations, fallback=fallback
+            target, rows_at, gamma, self._sqp_iterations, fallback=fallback, box=box
         )
         self.qp_log.record(res)
         self.last_filter = res
@@ -520,6 +570,7 @@ class _Workspace:
     """Per-episode buffers of the hot path (see NavigationEnv._workspace)."""
 
     u_nom: np.ndarray
+    u_target: np.ndarray  # the QP's target input (objective predicted_state)
     u: np.ndarray
     x0: np.ndarray
     u_nom0: np.ndarray
@@ -529,6 +580,8 @@ class _Workspace:
     mpc_views: dict = field(default_factory=dict)
     ego_params: dict = field(default_factory=dict)
     ego_row_views: list = field(default_factory=list)
+    bound_views: list = field(default_factory=list)  # the state-bound rows' outputs
+    box: list = field(default_factory=list)  # the state bounds as input bounds (lo, hi, met)
     h: np.ndarray | None = None
     h_next: np.ndarray | None = None
     grad: np.ndarray | None = None

@@ -15,6 +15,7 @@ from typing import Any
 
 from rich.progress import Progress
 
+from asrl_cli import outputs
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.cells import Cell, CellResult, run_cells
 from asrl_cli.evaluation.figures import TrainingRange, generalization_figure
@@ -28,6 +29,7 @@ from asrl_cli.evaluation.tables import (
     write_csv,
 )
 from asrl_cli.evaluation.vary import Vary, as_number
+from asrl_cli.provenance import provenance, provenance_columns
 
 ADAPTIVE = "adaptive"
 
@@ -102,6 +104,7 @@ def result_rows(
             "seed": result.summary["seed"],
         }
         row.update(summary_row(result.summary))
+        row.update(provenance_columns(result.summary.get("versions")))  # who computed the cell
         rows.append(row)
     return rows
 
@@ -152,14 +155,18 @@ def _lookup(data: Any, key: str) -> Any:
 
 def training_range(policy: Path, key: str) -> TrainingRange | None:
     """What the policy's training scenario (from its card) had at `key`, if it is numeric."""
-    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
 
     from asrl_cli.rl.checkpoint import load_policy_file
+    from asrl_cli.scenario.yaml_bounds import bounded_yaml
 
     text = load_policy_file(policy)["card"].get("scenario", {}).get("text", "")
     if not text:
         return None
-    value = _lookup(YAML(typ="safe").load(text), key)
+    try:  # the card's copy of the scenario is read within the same limits as any scenario
+        value = _lookup(bounded_yaml().load(text), key)
+    except (YAMLError, RecursionError):
+        return None
     if isinstance(value, bool):
         return None
     if isinstance(value, int | float):
@@ -186,15 +193,15 @@ def training_range(policy: Path, key: str) -> TrainingRange | None:
 def write_outputs(
     out: Path, rows: list[dict], meta: dict[str, Any], policy: Path
 ) -> dict[str, Path]:
-    """sweep.csv, sweep.md, generalization.png and sweep.json in OUT."""
+    """sweep.csv, sweep.md, generalization.png and sweep.json in OUT, each atomically."""
     training = training_range(policy, meta["key"])
     meta = {**meta, "training": training.label.removeprefix("training: ") if training else None}
     metrics = headline_metrics(rows[0], rank=True)
     paths = {"results": write_csv(out / "sweep.csv", rows)}
-    paths["summary"] = out / "sweep.md"
-    paths["summary"].write_text(sweep_markdown(rows, metrics, meta))
+    paths["summary"] = outputs.write_text(out / "sweep.md", sweep_markdown(rows, metrics, meta))
     paths["figure"] = generalization_figure(
         rows, meta["key"], metrics, out / "generalization.png", meta["scenario"], training
     )
-    (out / "sweep.json").write_text(json.dumps({**meta, "kind": "sweep"}, indent=2) + "\n")
+    record = {**meta, "kind": "sweep", "versions": provenance()}
+    outputs.write_text(out / "sweep.json", json.dumps(record, indent=2) + "\n")
     return paths

@@ -9,7 +9,19 @@ A barrier the input reaches only after m steps (`order: m`, its relative degree)
 the discrete high-order CBF: psi_0 = h, psi_k(x) = psi_(k-1)(x+) - psi_(k-1)(x) +
 alpha_k(psi_(k-1)(x)) with the barrier's inner class-K terms, and its rows are those of
 psi_(m-1), which the input reaches in one step. A row the input cannot reach is refused with
-the fix named: it would constrain nothing.
+the fix named: it would constrain nothing. Every x+ in that chain is the saturated prediction
+below, the one the order-1 rows use.
+
+The simulator clips every state to its model's bounds after each step, so the prediction
+must reach the state the simulator reaches. A bounded state component that the input moves
+within one step (a double integrator's velocity) becomes two rows of the QP,
+lo <= x+_i <= hi (`compile_state_bounds`): where the QP is met without slack, the predicted
+state is inside the bounds and the clip changes nothing. A bounded component the input
+cannot move within one step (its position, under Euler), and every bounded component of a
+neighbour, is clipped inside the prediction itself. Rows rather than a clipped prediction
+for the actuated components: the clip's derivative in u is zero where it binds, so a QP
+linearised there could not see that a smaller input helps, and the rows keep h(f(x, u))
+affine in u where it was (the authors' QP has the same velocity rows, notes 2.6).
 """
 
 from __future__ import annotations
@@ -82,9 +94,153 @@ class CompiledBarrier:
         return self.native_values.batch(x_ego, x_other, theta_b)[0][:, 0]
 
 
+BOUND_CLAMP = 1e9  # an infinite bound enters its row (switched off) as this finite value
+
+
+@dataclass(eq=False)
+class StateBoundRows:
+    """The ego's bounded, actuated state components as constraints of its safety QP.
+
+    Two per component, x+_i - lo_i >= 0 and hi_i - x+_i >= 0, with the bounds of the
+    filter's model params. Where each is affine in a single input (a double integrator's
+    velocity, a car's speed: `folds_into_box`), they are that input's bounds for the step,
+    `box_fn`, and the QP keeps its size. Otherwise they are QP rows, `row_fn`: in the filter's
+    row form h = 0, so they read h_next >= (1 - gamma) * 0 = 0 whatever gamma (and carry no
+    OD-CBF gamma term)."""
+
+    labels: list[str]  # e.g. "v[1] <= upper bound", one per row
+    row_fn: ca.Function  # (x, u, theta) -> (h = 0 (k), margin at x+ (k), d margin / du' (nu, k))
+    finite_fn: ca.Function  # theta -> 1/0 per row: rows of an infinite bound are switched off
+    affine_in_u: bool  # the margins are affine in u: the linearised rows are exact
+    box_fn: ca.Function | None  # (x, theta) -> (u_lo, u_hi, met), where folds_into_box
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.labels)
+
+    @property
+    def folds_into_box(self) -> bool:
+        return self.box_fn is not None
+
+    @cached_property
+    def native_rows(self) -> NativeFunction:
+        return NativeFunction(self.row_fn)
+
+    @cached_property
+    def native_box(self) -> NativeFunction:
+        return NativeFunction(self.box_fn)
+
+    def finite(self, theta: np.ndarray) -> np.ndarray:
+        """Which rows have a finite bound under these model params."""
+        return np.asarray(self.finite_fn(theta)).ravel() > 0.5
+
+
+def _bounded_components(model: CompiledModel, x_next: ca.SX, u: ca.SX | None, theta: ca.SX):
+    """(actuated, unactuated): lists of (index, label, lo, hi) of the state components with a
+    bound that is not a constant infinity, split by whether x_next[i] depends on u."""
+    x_lo, x_hi, _, _ = model.bounds_fn(theta)
+    labels = [
+        f"{name}[{k}]" if size > 1 else name
+        for name, size in model.state.sizes.items()
+        for k in range(size)
+    ]
+    actuated, unactuated = [], []
+    for i in range(model.nx):
+        lo, hi = x_lo[i], x_hi[i]
+        unbounded = [b.is_constant() and not np.isfinite(float(b)) for b in (lo, hi)]
+        if all(unbounded):
+            continue
+        moved = u is not None and ca.depends_on(x_next[i], u)
+        (actuated if moved else unactuated).append((i, labels[i], lo, hi))
+    return actuated, unactuated
+
+
+def saturated_prediction(model: CompiledModel, x: ca.SX, u: ca.SX | None, theta: ca.SX) -> ca.SX:
+    """x+ of `model` with its bounded components that u does not move clipped as the simulator
+    clips them (u None: a neighbour under zero input, every bounded component clipped)."""
+    x_next = model.step_fn(x, ca.DM.zeros(model.nu) if u is None else u, theta)
+    _, unactuated = _bounded_components(model, x_next, u, theta)
+    parts = [x_next[i] for i in range(model.nx)]
+    for i, _, lo, hi in unactuated:
+        parts[i] = ca.fmin(ca.fmax(parts[i], lo), hi)
+    return ca.vertcat(*parts)
+
+
+def compile_state_bounds(model: CompiledModel) -> StateBoundRows | None:
+    """The rows of `model`'s bounded, actuated state components, or None if it has none."""
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    theta = ca.SX.sym("theta", len(model.param_names))
+    x_next = model.step_fn(x, u, theta)
+    actuated, _ = _bounded_components(model, x_next, u, theta)
+    if not actuated:
+        return None
+    margins, finite, labels = [], [], []
+    for i, label, lo, hi in actuated:
+        # Infinite bounds are clamped so the row's data stay finite; finite_fn switches it off.
+        margins += [x_next[i] - ca.fmax(lo, -BOUND_CLAMP), ca.fmin(hi, BOUND_CLAMP) - x_next[i]]
+        finite += [ca.fabs(lo) < BOUND_CLAMP, ca.fabs(hi) < BOUND_CLAMP]
+        labels += [f"{label} >= lower bound", f"{label} <= upper bound"]
+    margin = ca.vertcat(*margins)
+    grad = ca.jacobian(margin, u)
+    row_fn = ca.Function(
+        "state_bounds", [x, u, theta], [ca.SX.zeros(margin.shape[0]), margin, grad.T]
+    )
+    affine = not ca.depends_on(grad, u)
+    return StateBoundRows(
+        labels=labels,
+        row_fn=row_fn,
+        finite_fn=ca.Function("state_bounds_finite", [theta], [ca.vertcat(*finite)]),
+        affine_in_u=affine,
+        box_fn=_input_box(margin, grad, x, u, theta) if affine else None,
+    )
+
+
+def _input_box(margin, grad, x, u, theta) -> ca.Function | None:
+    """The margins as per-step input bounds, if each is affine in one input only:
+    c + g u_k >= 0 is u_k >= -c / g for g > 0 and u_k <= -c / g for g < 0. `met` is 0 where a
+    margin no input moves (g = 0 at this state) is already negative."""
+    nu = u.shape[0]
+    which = []
+    for r in range(margin.shape[0]):
+        moved = [k for k in range(nu) if ca.depends_on(margin[r], u[k])]
+        if len(moved) != 1:
+            return None
+        which.append(moved[0])
+    zero = ca.DM.zeros(nu)
+    c = ca.substitute(margin, u, zero)
+    lo, hi = [-ca.inf] * nu, [ca.inf] * nu
+    met = ca.SX(1)
+    for r, k in enumerate(which):
+        g = ca.substitute(grad[r, k], u, zero)
+        moves = ca.fabs(g) > 1e-12
+        edge = -c[r] / ca.if_else(moves, g, 1.0)
+        lo[k] = ca.if_else(moves * (g > 0), ca.fmax(lo[k], edge), lo[k])
+        hi[k] = ca.if_else(moves * (g < 0), ca.fmin(hi[k], edge), hi[k])
+        met = met * ca.if_else(moves, 1, c[r] >= 0)
+    return ca.Function(
+        "state_bound_box",
+        [x, theta],
+        [ca.vertcat(*lo), ca.vertcat(*hi), met],
+        ["x", "theta"],
+        ["u_lo", "u_hi", "met"],
+    )
+
+
 def agent_namespace(model: CompiledModel, x: ca.SX) -> dict[str, ca.SX]:
     """State vectors of an agent by name, for `ego.p` style access."""
     return model.state.split(x)
+
+
+def with_overrides(model: CompiledModel, theta: ca.SX, overrides: dict[str, float]) -> ca.SX:
+    """theta with the named params replaced by constants (names not in the model are kept)."""
+    if not overrides:
+        return theta
+    return ca.vertcat(
+        *[
+            ca.SX(overrides[name]) if name in overrides else theta[i]
+            for i, name in enumerate(model.param_names)
+        ]
+    )
 
 
 def compile_barrier(
@@ -94,8 +250,10 @@ def compile_barrier(
     other_prediction: str,
     ctx: CompileContext,
     path: tuple,
+    prediction_params: dict[str, float] | None = None,
 ) -> CompiledBarrier | None:
-    """Compile h and its one-step-ahead row for the safety QP."""
+    """Compile h and its one-step-ahead row for the safety QP. `prediction_params` override
+    model params in the prediction of the ego and of the neighbour (a `barrier_model`)."""
     per_obstacle = spec.for_each == "obstacle"
     x_e = ca.SX.sym("ego", ego_model.nx)
     # An obstacle is [x, y, r] and does not move; it has no params.
@@ -128,16 +286,20 @@ def compile_barrier(
     h = h_of(x_e, x_o)
     if h is None or len(ctx.problems) > n_before:
         return None
-    x_e_next = ego_model.step_fn(x_e, u, theta_e)
+    # The state the simulator reaches: see the module docstring for the actuated components.
+    over = prediction_params or {}
+    x_e_next = saturated_prediction(ego_model, x_e, u, with_overrides(ego_model, theta_e, over))
     if other_prediction == "static" or per_obstacle:
         x_o_next = x_o
     else:
-        x_o_next = other_model.step_fn(x_o, ca.DM.zeros(other_model.nu), theta_o)
+        theta_o_pred = with_overrides(other_model, theta_o, over)
+        x_o_next = saturated_prediction(other_model, x_o, None, theta_o_pred)
     now, ahead = ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next)
     psi = high_order_barrier(spec, h, now, ahead, u, ctx, path)
     if psi is None:
         return None
     h_next = ca.substitute(psi, now, ahead)
+    # The one check of an input-blind row (the hostile-input check and part 7's refusal).
     if not ca.depends_on(h_next, u):
         ctx.error(
             (*path, "order" if spec.order > 1 else "h"),
@@ -259,10 +421,11 @@ def build_rows_function(
     other_model: CompiledModel,
     n_others: int,
     n_obstacles: int = 0,
+    bounds: StateBoundRows | None = None,
 ) -> ca.Function:
     """All of an agent's barrier rows in one function: every pairwise barrier against
     `n_others` neighbour slots, every obstacle barrier against the `n_obstacles` obstacles,
-    every single barrier once, in that barrier order.
+    every single barrier once, in that barrier order, then the state-bound rows (if given).
 
     (x, u, X_others, theta, Theta_others, params) -> (h, h_next, grad) with X_others /
     Theta_others row by row and params the barriers' blocks concatenated (`param_size`); grad is
@@ -285,6 +448,11 @@ def build_rows_function(
             hs.append(h)
             hns.append(hn)
             grads.append(g.T)
+    if bounds is not None:
+        h, hn, g = bounds.row_fn(x, u, theta)
+        hs.append(h)
+        hns.append(hn)
+        grads.append(g.T)
     grad = ca.vertcat(*grads)  # (rows, nu)
     return ca.Function(
         "rows", [x, u, xo, theta, to, params], [ca.vertcat(*hs), ca.vertcat(*hns), grad.T]

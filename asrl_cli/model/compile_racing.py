@@ -9,16 +9,36 @@ from pathlib import Path
 
 import casadi as ca
 
-from asrl_cli.model.barriers import CompiledBarrier, compile_barrier
+from asrl_cli.model.barriers import (
+    CompiledBarrier,
+    StateBoundRows,
+    compile_barrier,
+    compile_state_bounds,
+)
 from asrl_cli.model.classk_forms import CompiledForm
-from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan, class_k_forms
+from asrl_cli.model.compile import (
+    AgentSafetyPlan,
+    _fallback,
+    _plan,
+    class_k_forms,
+    filter_model_for,
+)
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
+from asrl_cli.scenario.errors import Problem
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
 
 CAR_ROLES = ("position", "heading", "speed")
 CAR_INPUTS = {"a": 1, "beta": 1}
-TRACK_CONTEXT = ("track_heading", "track_curvature", "width_left", "width_right")
+TRACK_CONTEXT = (
+    "track_heading",
+    "track_curvature",
+    "track_s",
+    "width_left",
+    "width_right",
+    "width_left_rate",
+    "width_right_rate",
+)
 
 
 @dataclass(eq=False)
@@ -33,6 +53,7 @@ class CompiledRacing:
     fallback_fn: ca.Function | None
     track_path: Path
     forms: dict[str, CompiledForm] = field(default_factory=dict)  # class-K form per gamma group
+    state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
 
     @property
     def spec(self):
@@ -54,12 +75,13 @@ class CompiledRacing:
 
 @lru_cache(maxsize=8)
 def load_track(path: str, margin_m: float, v_max: float, a_lat: float):
-    """Track and its minimum-curvature raceline, computed once per process and setting."""
-    from asrl_cli.worlds.raceline import min_curvature_raceline
+    """Track and its raceline (the track file's own, else the minimum-curvature one), built
+    once per process and setting."""
+    from asrl_cli.worlds.raceline import raceline_for
     from asrl_cli.worlds.track import Track
 
     track = Track.from_file(path)
-    raceline = min_curvature_raceline(track, margin_m, v_max=v_max, a_lat_max=a_lat)
+    raceline = raceline_for(track, margin_m, v_max=v_max, a_lat_max=a_lat)
     return track, raceline
 
 
@@ -93,11 +115,23 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
                 world.raceline_a_lat_mps2,
             )
         except (TrackError, ValueError) as exc:
-            ctx.error(("world", "track"), str(exc))
+            # The track file is at fault, not the scenario line naming it: the message starts
+            # with the track file (and its line:col where it has one).
+            named = ctx.marks.value(("world", "track")) if ctx.marks is not None else None
+            where = f" at {named}" if named is not None else ""
+            ctx.problems.append(Problem(None, "", f"{exc} (the track named by world.track{where})"))
     ego = model_for(agents.ego.dynamics, "ego")
     opponent = model_for(agents.opponents.dynamics, "opponents")
     ego_filter = model_for(agents.ego.dynamics, "ego", world.control_period_s)
     opponent_filter = model_for(agents.opponents.dynamics, "opponents", world.control_period_s)
+    ego_filter = filter_model_for(
+        agents.ego, "ego", ego_filter, opponent_filter, model_for, ctx, dt=world.control_period_s
+    )
+    if agents.ego.safety.objective != "nominal_input":
+        ctx.error(
+            ("agents", "ego", "safety", "objective"),
+            "racing planners predict no next state: the objective is nominal_input",
+        )
     for role, model in (("ego", ego), ("opponents", opponent)):
         if model is not None:
             _check_car(model, role, ctx)
@@ -117,6 +151,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             spec.safety.other_prediction,
             ctx,
             ("safety", "barriers", i),
+            prediction_params=agents.ego.safety.barrier_model,
         )
         if compiled is not None:
             barriers[b.name] = compiled
@@ -127,6 +162,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
                 "for_each: obstacle: racing worlds have no obstacles (navigation worlds do)",
             )
     plan = _plan(agents.ego, "ego", barriers, by_name, ctx)
+    plan.filter_model = ego_filter
     groups = list(dict.fromkeys(b.group for b in plan.barriers))
     if not agents.ego.safety.barriers:
         ctx.error(("agents", "ego", "safety", "barriers"), "the ego enforces no barrier")
@@ -136,7 +172,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             ("agents", "opponents", "max_count"),
             f"is {max_opponents}, below count {agents.opponents.count}",
         )
-    fallback = _fallback(spec, ego_filter, ctx)
+    fallback = _fallback(spec, ego, ctx)  # evaluated with the true params
     forms = class_k_forms(spec.safety.class_k, groups, None, ctx)
     ctx.raise_if_any()
     return CompiledRacing(
@@ -150,6 +186,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         fallback_fn=fallback,
         track_path=track_path,
         forms=forms,
+        state_bounds=compile_state_bounds(ego_filter),
     )
 
 

@@ -40,16 +40,24 @@ class RowDecay:
     holds on feasible steps even where h exceeds the range the form was checked on. OD-CBF makes
     gamma a QP variable, and a clipped form is not linear in it; there the rows use the form as
     written (linear in gamma by its check), and `od_rows` narrows each group's gamma box to
-    where alpha(h) <= h on the rows with h >= 0: the same safety, with a row that stays linear."""
+    where alpha(h) <= h on the rows with h >= 0: the same safety, with a row that stays linear.
 
-    def __init__(self, forms: list, row_group: np.ndarray):
+    The last `bound_rows` rows are state-bound rows (h = 0 by construction, h_next >= 0 whatever
+    gamma): their alpha is 0, not their group's form, so they never take a gamma term."""
+
+    def __init__(self, forms: list, row_group: np.ndarray, bound_rows: int = 0):
         """`forms[g]` is the CompiledForm of group g; row r is in group row_group[r]."""
         self.row_group = np.asarray(row_group, dtype=int)
         self.n_groups = len(forms)
         h = ca.SX.sym("h", self.row_group.size)
         gamma = ca.SX.sym("gamma", self.n_groups)
+        n_barrier = self.row_group.size - bound_rows
         clipped, written = [], []
         for r, g in enumerate(self.row_group):
+            if r >= n_barrier:
+                clipped.append(ca.SX(0))
+                written.append(ca.SX(0))
+                continue
             clipped.append(forms[g].saturated(h[r], gamma[g]))
             written.append(forms[g].alpha(h[r], gamma[g]))
         out = []
@@ -95,12 +103,15 @@ class RowDecay:
         return kept, slope, g_lo, g_hi
 
 
-def row_decay(forms: dict, groups: list[str], row_group: np.ndarray) -> RowDecay | None:
-    """The RowDecay of a filter over `groups`, or None when every group's form is linear."""
+def row_decay(
+    forms: dict, groups: list[str], row_group: np.ndarray, bound_rows: int = 0
+) -> RowDecay | None:
+    """The RowDecay of a filter over `groups` (its last `bound_rows` rows state-bound rows), or
+    None when every group's form is linear."""
     chosen = [forms.get(g) for g in groups]
     if all(f is None or f.linear for f in chosen):
         return None
     missing = [g for g, f in zip(groups, chosen, strict=True) if f is None]
     if missing:
         raise ValueError(f"no class-K form compiled for gamma group(s) {', '.join(missing)}")
-    return RowDecay(chosen, row_group)
+    return RowDecay(chosen, row_group, bound_rows)

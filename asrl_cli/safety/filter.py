@@ -18,6 +18,13 @@ instead: the rows' right-hand sides come from `RowDecay`, and for OD-CBF the gam
 d alpha / d gamma (linear in gamma by the form's check), so the row stays linear in (u, g).
 Linear forms alone keep the (1 - gamma) h arithmetic above unchanged.
 
+State bounds (the model's bounded, actuated states, see model/barriers.py) enter in one of
+two forms. Where each is affine in a single input they are that step's input bounds
+(`solve_sqp(box=...)`): the QP keeps its size. Otherwise they are rows after the barrier
+rows, with h = 0, so they read h_next >= 0 at any gamma and under any class-K form (RowDecay
+gives them alpha = 0). Results report the barrier rows in h / slack / active and the state
+bounds' violation apart (bound_slack).
+
 Slacks only buy what no input can do: a problem is first solved with every slack held at 0
 (enumeration for 1-2 inputs and fixed gamma, else osqp), and only if that fails with the
 slacks priced at rho. Measured on the racing QP (OD-CBF at gamma 0.5, 20 seeded races, the
@@ -64,15 +71,18 @@ class InfeasibleSafetyError(RuntimeError):
 class FilterResult:
     u: np.ndarray  # the input applied
     u_qp: np.ndarray  # the QP solution (equal to u unless a fallback was used)
-    slack: np.ndarray  # per row, 0 where off
+    slack: np.ndarray  # per barrier row, 0 where off
     gamma: np.ndarray  # gamma used per group (the OD-CBF optimum for optimal_decay)
     status: str
     iterations: int
     solve_us: float
     infeasible: bool  # some slack was needed, or the solver failed
     fallback: bool  # the fallback input was applied
-    h: np.ndarray  # barrier value per row (0 where off)
-    active: np.ndarray  # rows in use
+    h: np.ndarray  # barrier value per barrier row (0 where off)
+    active: np.ndarray  # barrier rows in use
+    # the state bounds' violation: per state-bound row, or per input where they are folded
+    # into the input box (solve_sqp box=...); None where the filter has none
+    bound_slack: np.ndarray | None = None
 
 
 @lru_cache(maxsize=32)
@@ -113,7 +123,8 @@ class SolveLog:
 
 
 class SafetyFilter:
-    """A CBF-QP over `n_inputs` inputs with up to `n_rows` barrier rows in `row_group` groups."""
+    """A CBF-QP over `n_inputs` inputs with up to `n_rows` rows in `row_group` groups, the last
+    `bound_rows` of them state-bound rows (h = 0: gamma does not enter them)."""
 
     def __init__(
         self,
@@ -133,9 +144,11 @@ class SafetyFilter:
         rho: float = 1.0,
         polish: bool = True,
         decay: RowDecay | None = None,
+        bound_rows: int = 0,
     ):
         self.nu, self.nr, self.ng = n_inputs, len(row_group), n_groups
         self.decay = decay  # non-linear class-K forms (None: every row's is gamma * h)
+        self.n_barrier = self.nr - bound_rows  # rows [n_barrier, nr) are state-bound rows
         self.row_group = np.asarray(row_group, dtype=int)
         self.mode, self.policy = mode, policy
         self.gamma_range = gamma_range
@@ -201,6 +214,7 @@ class SafetyFilter:
         per_row = nu + (1 if ng else 0) + 1
         self._barrier_block = self._triplet_values[: nr * per_row].reshape(nr, per_row)
         self._u_lo, self._u_hi = np.full(nu, -np.inf), np.full(nu, np.inf)
+        self._episode_box = (self._u_lo.copy(), self._u_hi.copy())  # set_input_bounds
         # What a fresh workspace is set up from (solves overwrite q, l and u in place, and q
         # enters osqp's cost scaling, so the set-up uses these pristine copies).
         self._p_structure, self._a_structure = p_matrix, a
@@ -234,15 +248,27 @@ class SafetyFilter:
         self._core = getattr(self.solver, "_solver", None)
 
     @classmethod
-    def for_barriers(cls, safety, n_inputs: int, barriers, rows_per_barrier, groups, forms=None):
+    def for_barriers(
+        cls,
+        safety,
+        n_inputs: int,
+        barriers,
+        rows_per_barrier,
+        groups,
+        *,
+        bound_rows: int = 0,
+        forms=None,
+    ):
         """The filter of a scenario's `safety:` block: one row block per barrier (its rows,
         e.g. one per possible neighbour), each row in its barrier's gamma group, whose class-K
-        form is `forms[group]` (a compiled scenario's `forms`; omitted: linear)."""
+        form is `forms[group]` (a compiled scenario's `forms`; omitted: linear), then
+        `bound_rows` state-bound rows (in group 0: gamma does not enter them)."""
         row_group = np.concatenate(
             [
                 np.full(r, groups.index(b.group))
                 for r, b in zip(rows_per_barrier, barriers, strict=True)
             ]
+            + [np.zeros(bound_rows, dtype=int)]
         )
         ck, inf, solver = safety.class_k, safety.infeasible, safety.solver
         weights = None if safety.input_weights is None else np.array(safety.input_weights)
@@ -261,7 +287,8 @@ class SafetyFilter:
             max_iter=solver.max_iter,
             rho=solver.rho,
             polish=solver.polish,
-            decay=row_decay(forms or {}, groups, row_group),
+            decay=row_decay(forms or {}, groups, row_group, bound_rows),
+            bound_rows=bound_rows,
         )
 
     def reset(self) -> None:
@@ -279,6 +306,7 @@ class SafetyFilter:
         self._lower[s] = np.maximum(u_lo, -OSQP_INFTY)
         self._upper[s] = np.minimum(u_hi, OSQP_INFTY)
         self._u_lo, self._u_hi = self._lower[s].copy(), self._upper[s].copy()
+        self._episode_box = (self._u_lo.copy(), self._u_hi.copy())
         half = 0.5 * (self._u_hi - self._u_lo)
         self._scale = np.where((half > 1e-9) & (half < 1e9), half, 1.0)
         self._lower[s] = self._u_lo / self._scale
@@ -383,7 +411,7 @@ class SafetyFilter:
             )
         use_fallback = infeasible and (self.policy == "brake" or not ok)
         u = self._fallback_input(fallback) if use_fallback else u_qp
-        return FilterResult(
+        return self._result(
             u=u,
             u_qp=u_qp,
             slack=slack,
@@ -397,6 +425,18 @@ class SafetyFilter:
             active=active,
         )
 
+    def _result(self, *, slack, h, active, **fields) -> FilterResult:
+        """A FilterResult with the barrier rows in h / slack / active and the state-bound
+        rows' slack apart: h is 0 on those rows by construction and says nothing."""
+        nb = self.n_barrier
+        return FilterResult(
+            slack=slack[:nb],
+            h=h[:nb],
+            active=np.asarray(active[:nb], dtype=bool),
+            bound_slack=slack[nb:] if nb < self.nr else None,
+            **fields,
+        )
+
     def solve_sqp(
         self,
         u_nom: np.ndarray,
@@ -405,6 +445,7 @@ class SafetyFilter:
         iterations: int,
         fallback: Callable[[], np.ndarray] | None = None,
         tol: float = SQP_TOL,
+        box: tuple | None = None,
     ) -> FilterResult:
         """solve() with SQP refinement for barriers that are not affine in u.
 
@@ -413,7 +454,45 @@ class SafetyFilter:
         (within tol) the loop stops, else it re-linearises there, up to `iterations` times. So
         the extra cost is one row evaluation per step away from the constraints.
         With a bound stage (attach_stage) the same iterations run compiled; this numpy/osqp
-        path then only decides the calls a stage cannot (non-finite or infeasible rows)."""
+        path then only decides the calls a stage cannot (non-finite or infeasible rows).
+        `box` = (lo, hi, met): this step's input bounds within the episode's (the state bounds
+        folded into the input box, `StateBoundRows.box_fn`). Where they leave no input (an
+        empty box, or met false) the input nearest to them is used and the result is
+        infeasible, under the `infeasible` policy."""
+        if box is None:
+            return self._solve_sqp(u_nom, rows_at, gamma, iterations, fallback, tol)
+        ep_lo, ep_hi = self._episode_box
+        lo, hi = np.maximum(box[0], ep_lo), np.minimum(box[1], ep_hi)
+        gap = np.maximum(lo - hi, 0.0)
+        met = bool(box[2]) and not gap.any()
+        if not met:  # the nearest input to the bounds within the episode's box
+            mid = np.where(lo > ep_hi, ep_hi, np.where(hi < ep_lo, ep_lo, 0.5 * (lo + hi)))
+            at = np.clip(mid, ep_lo, ep_hi)
+            lo, hi = np.where(gap > 0, at, lo), np.where(gap > 0, at, hi)
+        self._use_box(lo, hi)
+        try:
+            res = self._solve_sqp(u_nom, rows_at, gamma, iterations, fallback, tol)
+        finally:
+            self._use_box(ep_lo, ep_hi)
+        res.bound_slack = gap
+        if not met:
+            if self.policy == "raise":
+                raise InfeasibleSafetyError("no input keeps the state within its bounds")
+            res.infeasible = True
+            if self.policy == "brake":
+                res.u, res.fallback = self._fallback_input(fallback), True
+        return res
+
+    def _use_box(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Input bounds of the paths that follow (exact, stage, osqp's box rows)."""
+        s = slice(self.nr, self.nr + self.nu)
+        self._u_lo, self._u_hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+        self._lower[s] = self._u_lo / self._scale
+        self._upper[s] = self._u_hi / self._scale
+        if self.stage is not None:
+            self.stage.lo[:], self.stage.hi[:] = self._u_lo, self._u_hi
+
+    def _solve_sqp(self, u_nom, rows_at, gamma, iterations, fallback, tol) -> FilterResult:
         stage = self.stage
         if stage is not None and stage.row_inputs is not None and tol == SQP_TOL:
             return self._solve_staged(u_nom, rows_at, gamma, iterations, fallback)
@@ -491,7 +570,7 @@ class SafetyFilter:
 
     def _exact_result(self, u, gamma, solve_us: float, h, active) -> FilterResult:
         """A feasible QP's hard-constrained optimum: no slack, no fallback."""
-        return FilterResult(
+        return self._result(
             u=u,
             u_qp=u.copy(),
             slack=np.zeros(self.nr),
@@ -535,7 +614,7 @@ class SafetyFilter:
 
     def _nominal_result(self, u_ref: np.ndarray, rows: tuple, gamma: np.ndarray) -> FilterResult:
         h, _, _, active = rows
-        return FilterResult(
+        return self._result(
             u=u_ref.copy(),
             u_qp=u_ref.copy(),
             slack=np.zeros(self.nr),
@@ -626,7 +705,7 @@ class SafetyFilter:
         if self.policy == "raise":
             raise InfeasibleSafetyError(f"safety QP could not be solved: {status}")
         u = self._fallback_input(fallback)
-        return FilterResult(
+        return self._result(
             u=u,
             u_qp=u_ref.copy(),
             slack=np.zeros(self.nr),

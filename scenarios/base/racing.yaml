@@ -1,5 +1,28 @@
 # Multi-agent racing, the paper's second domain. Numbers follow the paper's appendix and the
 # authors' code (reference notes section 3) unless a comment says otherwise.
+#
+# Barrier forms (issue 14). Opponent: the paper's r_dot + sqrt(a_max (1 - v/v_max) (r - D_s))
+# reads as the braking-distance condition r - D_s >= r_dot^2 / (2 d) with d = a_max (1 - v/8)
+# / 2: it assumes the closing speed can fall at 4.76 m/s^2 at standstill, fading to 0 at
+# 8 m/s. The kinematic bicycle brakes at its input bound, |a| <= a_max = 9.51 m/s^2, at every
+# speed (v' = a; the bound does not fade), so the assumed braking is deliverable whenever the
+# opponent is within 60 deg of the heading (9.51 cos 60 = 4.76). The authors' code assumes
+# d = 1 - v/8 <= 1 m/s^2 instead (racing_2opp_authors_opponent: h = r - min(r_dot, 0)^2 /
+# (2 (1 - v/8)) - 0.78), a tenth of what the car can brake. S-CBF, built-in controller, 100
+# seeded episodes (asrl eval --scenario S --gamma G --episodes 100 --seed 0), collision rate
+# (wall / opponent) and win rate:
+#   gamma 0.1: paper form 0.72 (0.67 / 0.05), wins 0.27;  authors' form 0.84 (0.82 / 0.02), 0.15
+#   gamma 0.5: paper form 0.20 (0.04 / 0.16), wins 0.79;  authors' form 0.15 (0.02 / 0.13), 0.80
+#   gamma 0.9: paper form 0.24 (0.01 / 0.23), wins 0.75;  authors' form 0.13 (0.00 / 0.13), 0.82
+# Neither dominates (mean over the three: 0.39 vs 0.37): the authors' margin cuts opponent
+# contacts at every gamma, but at gamma 0.1 its rows crowd the ego into the walls. The paper's
+# form stays: it is the paper's equation and its braking is one the car has. (Its remaining
+# opponent contacts cannot come from braking the car lacks; one candidate, not measured here:
+# opponents are predicted at constant velocity while they slow for corners.) Walls: the paper writes the lateral
+# braking term dey^2 / a_brake; ours (and the authors' code) is max(dey, 0)^2 / (2 a_lat):
+# the stopping distance of the lateral speed towards that wall only, since moving away from a
+# wall needs no room to stop, and v^2 / (2 a) is that distance (the paper's form counts both
+# directions, at twice the distance).
 asrl: 1
 name: racing_base
 description: >
@@ -35,18 +58,27 @@ safety:
     # Walls (paper eq. cbf:f110_wall): lateral distance to the boundary minus the distance
     # needed to stop the lateral motion, minus a margin (0.35 m: at least the footprint's
     # half-diagonal 0.33 m, so h >= 0 keeps the car off the wall at any heading). Widths
-    # come from the track.
+    # come from the track. The track heading and width at the car are advanced from the
+    # context's knot track_s along s (the racing world's docs list the context), as in the
+    # car model: the predicted h of the next step is then exact on arcs and where the width
+    # changes too (the paper's frozen heading missed by ~kappa v dt on curves).
     - name: wall_left
       where:
-        dey: "ego.v * sin(ego.psi - track_heading)"   # lateral speed, to the left
-      h: "(width_left - ego.ey) - max(dey, 0)^2 / (2 * a_lat) - margin"
-      params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, track_heading: 0.0}
+        heading: "track_heading + track_curvature * (ego.s - track_s)"
+        dey: "ego.v * sin(ego.psi - heading)"   # lateral speed, to the left
+        width: "width_left + width_left_rate * (ego.s - track_s)"
+      h: "(width - ego.ey) - max(dey, 0)^2 / (2 * a_lat) - margin"
+      params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, width_left_rate: 0.0,
+               track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
     - name: wall_right
       where:
-        dey: "ego.v * sin(ego.psi - track_heading)"
-      h: "(width_right + ego.ey) - max(-dey, 0)^2 / (2 * a_lat) - margin"
-      params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, track_heading: 0.0}
+        heading: "track_heading + track_curvature * (ego.s - track_s)"
+        dey: "ego.v * sin(ego.psi - heading)"
+        width: "width_right + width_right_rate * (ego.s - track_s)"
+      h: "(width + ego.ey) - max(-dey, 0)^2 / (2 * a_lat) - margin"
+      params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, width_right_rate: 0.0,
+               track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
     # Opponents (paper eq. cbf:f110_opponent), braking that fades with speed:
     # a_max (1 - v / v_max), guarded at v >= v_max and at zero distance in the expression.
