@@ -432,6 +432,68 @@ CASES: list[Case] = [
         r"the centerline is 4,000,000,000 m long; at most 25,000 m.*named by world\.track at "
         r"\S*long_track\.yaml:4:\d+",
     ),
+    # ------------------------------------------------------------------ issue 12's counts
+    Case(
+        "65 obstacles",
+        {
+            "many_obstacles.yaml": scenario(
+                "world: {obstacles: ["
+                + ", ".join(f"{{p: [{i}, 10], r: 1}}" for i in range(65))
+                + "]}"
+            )
+        },
+        r"many_obstacles\.yaml:4:\d+",
+        r"world\.obstacles: List should have at most 64 items",
+    ),
+    Case(
+        "a polygon of 300 vertices",
+        {
+            "many_vertices.yaml": scenario(
+                "world: {obstacles: [{polygon: ["
+                + ", ".join(f"[{i}, {i % 2}]" for i in range(300))
+                + "]}]}"
+            )
+        },
+        r"many_vertices\.yaml:4:\d+",
+        r"world\.obstacles\[0\]\.polygon: List should have at most 256 items",
+    ),
+    Case(
+        "an obstacle at .inf",
+        {"obstacle_inf.yaml": scenario("world: {obstacles: [{p: [.inf, 10], r: 1}]}")},
+        r"obstacle_inf\.yaml:4:\d+",
+        r"world\.obstacles\[0\]\.p\[0\]: must be a finite number, got inf",
+    ),
+    Case(
+        "100000 observed obstacles",
+        {"observed_obstacles.yaml": scenario("observation: {obstacles: 100000}")},
+        r"observed_obstacles\.yaml:4:\d+",
+        r"observation\.obstacles: must be less than or equal to 64",
+    ),
+    Case(
+        "a barrier of order 1e6",
+        {
+            "order.yaml": scenario(
+                """
+                safety:
+                  barriers:
+                    - name: collision
+                      for_each: other
+                      h: "norm(ego.p - other.p) - D_s"
+                      params: {D_s: 5.0}
+                      gamma: agents
+                      order: 1000000
+                """
+            )
+        },
+        r"order\.yaml:11:\d+",
+        r"safety\.barriers\[0\]\.order: must be less than or equal to 4",
+    ),
+    Case(
+        "a class-K expression that is .inf",
+        {"alpha_inf.yaml": scenario("safety: {class_k: {form: expression, alpha: .inf}}")},
+        r"alpha_inf\.yaml:4:\d+",
+        r"safety\.class_k\.alpha: must be a finite number, got inf",
+    ),
     # ------------------------------------------------------------------ the command line
     Case(
         "NaN in --set",
