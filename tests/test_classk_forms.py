@@ -207,3 +207,27 @@ def test_the_policy_sets_the_coefficient_of_every_form(form):
         np.testing.assert_array_equal(info["gamma"], expected)
         if term or trunc:
             break
+
+
+@pytest.mark.parametrize("mode", ["fixed", "optimal_decay"])
+def test_state_bound_rows_read_h_next_nonnegative_under_a_nonlinear_form(mode):
+    """A filter's state-bound rows (h = 0 by construction, after the barrier rows) keep the
+    condition h_next >= 0 and carry no gamma term under a non-linear form too, while the
+    barrier rows take the form's decrease."""
+    overrides = list(FORMS["expression"])
+    if mode == "optimal_decay":
+        overrides += ["safety.class_k.gamma=optimal_decay", "safety.class_k.value=0.5"]
+    c = compile_file("navigation", overrides)
+    filt = SafetyFilter.for_barriers(
+        c.spec.safety, 2, c.ego_plan.barriers, [3], c.gamma_groups, bound_rows=2, forms=c.forms
+    )
+    assert filt.decay is not None and filt.n_barrier == 3
+    h = np.array([0.5, 2.0, 7.0, 0.0, 0.0])
+    gamma, on = np.array([0.4]), np.ones(5, bool)
+    kept, lo, hi = filt._condition(h, gamma, on)
+    np.testing.assert_allclose(kept[:3], h[:3] - 0.4 * h[:3] ** 2 / (1 + h[:3]))
+    np.testing.assert_array_equal(kept[3:], 0.0)
+    if mode == "optimal_decay":
+        _, slope, _, _ = filt.decay.od_rows(h, gamma, on, filt.gamma_range)
+        assert np.all(slope[:3] > 0)
+        np.testing.assert_array_equal(slope[3:], 0.0)
