@@ -270,21 +270,24 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     for b, rows in zip(compiled.ego_plan.barriers, env.rows_per_barrier, strict=True):
         affine = "yes: rows are exact" if b.affine_in_u else "no: linearised (see sqp_iterations)"
         nodes = str(b.value_fn.n_nodes())
-        per = "neighbour" if b.pairwise else "ego"
+        per = "neighbour" if b.pairwise else ("obstacle" if b.per_obstacle else "ego")
         bt.add_row(b.name, b.group, per, str(rows), nodes, affine)
     console.print(bt)
     for b in compiled.ego_plan.barriers:
         params = ", ".join(
             f"{k}={v:g}" for k, v in zip(b.param_names, b.param_defaults, strict=True)
         )
-        console.print(f"  {b.name}: h = {b.h_text}   [{params}]", markup=False)
+        order = f"   order {b.order}: rows of psi_{b.order - 1}" if b.order > 1 else ""
+        console.print(f"  {b.name}: h = {b.h_text}   [{params}]{order}", markup=False)
         for name, text in b.where_text.items():
             console.print(f"      {name} = {text}", markup=False)
     f = env.filter
     ck = compiled.spec.safety.class_k
+    for group, form in compiled.forms.items():
+        console.print(f"  class-K of group {group}: alpha(h) = {form.text}", markup=False)
     console.print(
         f"safety QP: {f.nu + f.n_gvars + f.nr} variables (u {f.nu}, gamma {f.n_gvars}, "
-        f"slack {f.nr}), {f.n_con} constraint rows; class-K {ck.form}, gamma {ck.gamma}"
+        f"slack {f.nr}), {f.n_con} constraint rows; gamma {ck.gamma}"
         f"{'' if ck.value is None else f' = {ck.value}'}, range {list(ck.range)}; "
         f"infeasible -> {compiled.spec.safety.infeasible.policy}"
     )

@@ -22,11 +22,12 @@ SCENARIOS = shipped_scenarios()
 # Episodes cut short per domain, and a key to sweep that every scenario of the domain has.
 SHORT = {"navigation": ["world.timeout_steps=12"], "racing": ["world.timeout_s=1.0"]}
 SWEEP_KEY = {"navigation": "world.timeout_steps=10,12", "racing": "world.timeout_s=0.8,1.0"}
+TINY_UPDATE = {  # per algorithm family: its own keys for one small update
+    "asrl": ["steps_per_env=64", "minibatches=2", "epochs=1"],
+    "omnisafe": ["steps_per_epoch=64", "update_iters=1"],
+}
 TINY_TRAINING = [
     "training.num_envs=1",
-    "training.algorithm.steps_per_env=64",
-    "training.algorithm.minibatches=2",
-    "training.algorithm.epochs=1",
     "training.eval_every_updates=1",
     "training.eval_episodes=1",
     "training.rollout_workers=0",
@@ -49,7 +50,13 @@ class Artefacts:
 
     def __init__(self, name: str, root: Path):
         self.name, self.root = name, root
-        self.domain = load_scenario(name).spec.world.kind
+        spec = load_scenario(name).spec
+        self.domain = spec.world.kind
+        # without the safety layer (the safe-RL baselines' scenarios) there is no gamma to give
+        self.filtered = bool(spec.agents.ego.safety.filter)
+        self.gamma = ["--gamma", "0.5"] if self.filtered else []
+        family = "asrl" if spec.training.algorithm.name == "asrl" else "omnisafe"
+        self.training = [*TINY_TRAINING, *(f"training.algorithm.{k}" for k in TINY_UPDATE[family])]
         self.short = sets(SHORT[self.domain])
         self._made: dict[str, Path] = {}
 
@@ -61,7 +68,7 @@ class Artefacts:
     def run(self) -> Path:
         def make(runs: Path) -> Path:
             invoke("train", self.name, "--steps", "64", "--seed", "1", "--runs", runs,
-                   "--no-progress", *self.short, *sets(TINY_TRAINING))  # fmt: skip
+                   "--no-progress", *self.short, *sets(self.training))  # fmt: skip
             (run,) = runs.iterdir()
             return run
 
@@ -110,7 +117,7 @@ def check_compile(a: Artefacts, tmp: Path) -> None:
 
 
 def check_eval(a: Artefacts, tmp: Path) -> None:
-    invoke("eval", "--scenario", a.name, "--gamma", "0.5", "--episodes", "1", "--out", tmp,
+    invoke("eval", "--scenario", a.name, *a.gamma, "--episodes", "1", "--out", tmp,
            *a.short)  # fmt: skip
     summary = json.loads((tmp / "summary.json").read_text())
     assert summary["episodes"] == 1
@@ -118,6 +125,12 @@ def check_eval(a: Artefacts, tmp: Path) -> None:
 
 
 def check_eval_od_cbf(a: Artefacts, tmp: Path) -> None:
+    if not a.filtered:  # refused: there is no filter for OD-CBF to set
+        result = runner.invoke(app, ["eval", "--scenario", a.name, "--od-cbf", "0.5",
+                                     "--episodes", "1", "--out", str(tmp)])  # fmt: skip
+        assert result.exit_code == 2 and "no safety layer" in result.output
+        assert "Traceback" not in result.output
+        return
     invoke("eval", "--scenario", a.name, "--od-cbf", "0.5", "--episodes", "1", "--out", tmp,
            *a.short)  # fmt: skip
     assert json.loads((tmp / "summary.json").read_text())["episodes"] == 1
@@ -130,7 +143,7 @@ def check_eval_policy(a: Artefacts, tmp: Path) -> None:
 
 
 def check_render(a: Artefacts, tmp: Path) -> None:
-    invoke("render", "--scenario", a.name, "--gamma", "0.5", "--out", tmp / "ep.gif", *a.short)
+    invoke("render", "--scenario", a.name, *a.gamma, "--out", tmp / "ep.gif", *a.short)
     assert (tmp / "ep.gif").stat().st_size > 0
 
 
@@ -165,10 +178,12 @@ def check_report(a: Artefacts, tmp: Path) -> None:
 
 
 def check_ship(a: Artefacts, tmp: Path) -> None:
-    invoke("ship", a.run(), "--name", "smoke", "--scenario", a.name, "--gammas", "0.5",
+    gammas = "0.5" if a.filtered else ""
+    invoke("ship", a.run(), "--name", "smoke", "--scenario", a.name, "--gammas", gammas,
            "--episodes", "1")  # fmt: skip
     assert (tmp / "policies" / "smoke.pt").is_file()
-    assert "S-CBF gamma=0.5" in (tmp / "policies" / "smoke.md").read_text()
+    if a.filtered:
+        assert "S-CBF gamma=0.5" in (tmp / "policies" / "smoke.md").read_text()
 
 
 CHECKS = {name[len("check_") :]: fn for name, fn in globals().items() if name.startswith("check_")}

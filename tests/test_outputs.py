@@ -367,9 +367,9 @@ def test_a_full_disk_in_a_grid_cell_is_exit_2_and_leaves_no_half_cell(tmp_path, 
 
 
 def test_a_full_disk_leaves_no_half_row_in_progress_csv(tmp_path, monkeypatch):
-    from asrl_cli.rl import ppo
+    from asrl_cli.rl import trainer
 
-    progress = ppo._ProgressCSV(tmp_path / "progress.csv", keep_until=None)
+    progress = trainer._ProgressCSV(tmp_path / "progress.csv", keep_until=None)
     progress.append({"update": 1, "steps": 64})
     before = (tmp_path / "progress.csv").read_bytes()
     real_write = os.write
@@ -378,7 +378,7 @@ def test_a_full_disk_leaves_no_half_row_in_progress_csv(tmp_path, monkeypatch):
         real_write(fd, data[: len(data) // 2])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(ppo.os, "write", half)
+    monkeypatch.setattr(trainer.os, "write", half)
     with pytest.raises(OSError):
         progress.append({"update": 2, "steps": 128})
     monkeypatch.undo()

@@ -74,7 +74,12 @@ def test_policy_card_records_provenance(tmp_path):
         runs,
         "--no-progress",
         *("--set", "training.num_envs=1", "--set", "training.rollout_workers=0"),
-        *("--set", "training.algorithm.steps_per_env=64", "--set", "training.algorithm.minibatches=1"),
+        *(
+            "--set",
+            "training.algorithm.steps_per_env=64",
+            "--set",
+            "training.algorithm.minibatches=1",
+        ),
         *("--set", "training.algorithm.epochs=1", "--set", "training.eval_episodes=1"),
     )
     (run_dir,) = runs.iterdir()

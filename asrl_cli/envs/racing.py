@@ -109,7 +109,9 @@ class RacingEnv(gym.Env):
         self.control_per_rl = round(world.rl_step_s / world.control_period_s)
         self.max_steps = round(world.timeout_s / world.control_period_s)
         sl = self.model.state.slices()
-        self._p, self._psi, self._v = sl["p"], sl["psi"].start, sl["v"].start
+        self._p = self.model.role_slice("position")
+        self._psi = self.model.role_slice("heading").start
+        self._v = self.model.role_slice("speed").start
         self._s = sl["s"].start if "s" in sl else None
         self._ey = sl["ey"].start if "ey" in sl else None
         # Track context columns: of the model params, and (per barrier, in reset) of the
@@ -143,6 +145,7 @@ class RacingEnv(gym.Env):
             self.rows_per_barrier,
             compiled.gamma_groups,
             bound_rows=self._bounds.n_rows if self._bounds else 0,
+            forms=compiled.forms,
         )
         # Every row of the ego in one compiled call (walls, opponents in slots, state bounds).
         rows = build_rows_function(

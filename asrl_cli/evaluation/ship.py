@@ -25,6 +25,7 @@ from asrl_cli.evaluation.runner import (
 from asrl_cli.provenance import describe, provenance
 from asrl_cli.rl.checkpoint import load_policy_file
 from asrl_cli.scenario.loader import OptionOverride
+from asrl_cli.scenario.training import TrainConfig
 
 KEYS = (
     "success_rate",
@@ -136,6 +137,16 @@ def reevaluate_card(policy: Path) -> Path:
     return card_path
 
 
+def learner_line(config: dict) -> str:
+    """The card's line on the learner, from a run's config.json (flat ASRL configs of runs
+    before `training.algorithm` existed load as ASRL)."""
+    algorithm = TrainConfig.model_validate(config).algorithm
+    if algorithm.name == "asrl":
+        pid = f"({algorithm.pid_kp}, {algorithm.pid_ki}, {algorithm.pid_kd})"
+        return f"{algorithm.distribution} actor, PID gains {pid}"
+    return f"algorithm {algorithm.name} (its settings: the run's config.json)"
+
+
 def ship(
     run: Path,
     name: str,
@@ -165,12 +176,12 @@ def ship(
     final = dict(zip(header, last, strict=True))
     table = evaluation_table(results)
     steps, wall_min = int(float(final["steps"])), float(final["wall_s"]) / 60
-    pid = f"({config['pid_kp']}, {config['pid_ki']}, {config['pid_kd']})"
     rollout = (
         f"return {float(final['return_mean']):.3f}, cost {float(final['cost_mean']):.3f}, "
-        f"lambda {float(final['lambda']):.3f}, gamma {float(final['gamma_mean']):.3f} "
-        f"+- {float(final['gamma_std']):.3f}"
+        f"lambda {float(final['lambda']):.3f}"
     )
+    if final.get("gamma_mean") not in (None, "", "nan"):  # runs without a gamma head have none
+        rollout += f", gamma {float(final['gamma_mean']):.3f} +- {float(final['gamma_std']):.3f}"
     card = "\n".join(
         [
             f"# Policy `{name}`",
@@ -182,7 +193,7 @@ def ship(
             f"- steps: {steps:,} (the paper trains 1,000,000; {config['total_steps']:,} requested)",
             f"- wall time: {wall_min:.1f} min ({float(final['sps']):.0f} env steps/s at the end)",
             f"- seed {config['seed']}, frame stack {config['frame_stack']}, "
-            f"{config['distribution']} actor, PID gains {pid}, cost limit {config['cost_limit']}",
+            f"{learner_line(config)}, cost limit {config['cost_limit']}",
             f"- last training rollout: {rollout}",
             "- the run's `checkpoints/best.pt` (best evaluation within the cost limit)",
             f"- trained with {describe(trained_with)}",
@@ -193,8 +204,13 @@ def ship(
             *table,
             "",
             f"Reproduce: `asrl eval --policy policies/{name}.pt --scenario {scenario} "
-            f"--episodes {episodes} --seed {seed}`, and for a fixed gamma "
-            f"`asrl eval --scenario {scenario} --gamma G --episodes {episodes} --seed {seed}`.",
+            f"--episodes {episodes} --seed {seed}`"
+            + (
+                f", and for a fixed gamma `asrl eval --scenario {scenario} --gamma G "
+                f"--episodes {episodes} --seed {seed}`."
+                if gammas
+                else "."
+            ),
             "",
             f"![learning curves]({curves.name})",
             "",

@@ -5,6 +5,13 @@ under a candidate input, and the gradient of the latter in u. The prediction use
 model of the ego and a declared model of the neighbour (zero input, or static), so the
 constraint  h(x+) - h(x) >= -gamma h(x)  is the paper's discrete CBF condition (eq. 3/4).
 
+A barrier the input reaches only after m steps (`order: m`, its relative degree) compiles to
+the discrete high-order CBF: psi_0 = h, psi_k(x) = psi_(k-1)(x+) - psi_(k-1)(x) +
+alpha_k(psi_(k-1)(x)) with the barrier's inner class-K terms, and its rows are those of
+psi_(m-1), which the input reaches in one step. A row the input cannot reach is refused with
+the fix named: it would constrain nothing. Every x+ in that chain is the saturated prediction
+below, the one the order-1 rows use.
+
 The simulator clips every state to its model's bounds after each step, so the prediction
 must reach the state the simulator reaches. A bounded state component that the input moves
 within one step (a double integrator's velocity) becomes two rows of the QP,
@@ -25,11 +32,14 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from asrl_cli.model.classk_forms import FORM_KEY, CompiledForm, class_k_problem, form_expression
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.scenario.expressions import Namespace
-from asrl_cli.scenario.schema import Barrier
+from asrl_cli.scenario.schema import Barrier, InnerClassK
+
+OBSTACLE_SIZE = 3  # an obstacle as barriers see it: centre x, y and radius
 
 
 @dataclass(eq=False)  # identity hash: compiled once, cached maps keyed on it
@@ -49,6 +59,8 @@ class CompiledBarrier:
         ca.Function
     )  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
     affine_in_u: bool  # h(f(x, u)) affine in u: the linearised row is exact
+    order: int = 1  # above 1: the rows (and FilterResult.h) are those of psi_(order-1)
+    per_obstacle: bool = False  # one row per static obstacle: x_other is its [x, y, r]
 
     def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
         theta = self.param_defaults.copy()
@@ -242,18 +254,24 @@ def compile_barrier(
 ) -> CompiledBarrier | None:
     """Compile h and its one-step-ahead row for the safety QP. `prediction_params` override
     model params in the prediction of the ego and of the neighbour (a `barrier_model`)."""
+    per_obstacle = spec.for_each == "obstacle"
     x_e = ca.SX.sym("ego", ego_model.nx)
-    x_o = ca.SX.sym("other", other_model.nx)
+    # An obstacle is [x, y, r] and does not move; it has no params.
+    x_o = (
+        ca.SX.sym("obstacle", OBSTACLE_SIZE) if per_obstacle else ca.SX.sym("other", other_model.nx)
+    )
     u = ca.SX.sym("u", ego_model.nu)
     names = list(spec.params)
     theta_b = ca.SX.sym("params", len(names))
     theta_e = ca.SX.sym("ego_params", len(ego_model.param_names))
-    theta_o = ca.SX.sym("other_params", len(other_model.param_names))
+    theta_o = ca.SX.sym("other_params", 0 if per_obstacle else len(other_model.param_names))
 
     def h_of(xe: ca.SX, xo: ca.SX) -> ca.SX | None:
         objects = {"ego": agent_namespace(ego_model, xe)}
         if spec.for_each == "other":
             objects["other"] = agent_namespace(other_model, xo)
+        elif per_obstacle:
+            objects["obstacle"] = {"p": xo[0:2], "r": xo[2]}
         ns = Namespace(values={n: theta_b[i] for i, n in enumerate(names)}, objects=objects)
         ns = ctx.where((*path, "where"), dict(spec.where), ns)
         if ns is None:
@@ -271,18 +289,26 @@ def compile_barrier(
     # The state the simulator reaches: see the module docstring for the actuated components.
     over = prediction_params or {}
     x_e_next = saturated_prediction(ego_model, x_e, u, with_overrides(ego_model, theta_e, over))
-    if other_prediction == "static":
+    if other_prediction == "static" or per_obstacle:
         x_o_next = x_o
     else:
         theta_o_pred = with_overrides(other_model, theta_o, over)
         x_o_next = saturated_prediction(other_model, x_o, None, theta_o_pred)
-    h_next = ca.substitute(h, ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next))
+    now, ahead = ca.vertcat(x_e, x_o), ca.vertcat(x_e_next, x_o_next)
+    psi = high_order_barrier(spec, h, now, ahead, u, ctx, path)
+    if psi is None:
+        return None
+    h_next = ca.substitute(psi, now, ahead)
+    # The one check of an input-blind row (the hostile-input check and part 7's refusal).
     if not ca.depends_on(h_next, u):
-        ctx.error((*path, "h"), _no_input_reason(h, x_e, ego_model))
+        ctx.error(
+            (*path, "order" if spec.order > 1 else "h"),
+            input_blind_reason(spec, h, x_e, ego_model),
+        )
         return None
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
-    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [h, h_next, grad.T])
+    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [psi, h_next, grad.T])
     return CompiledBarrier(
         name=spec.name,
         group=spec.gamma,
@@ -295,19 +321,98 @@ def compile_barrier(
         value_fn=value_fn,
         row_fn=row_fn,
         affine_in_u=not ca.depends_on(grad, u),
+        order=spec.order,
+        per_obstacle=per_obstacle,
     )
 
 
-def _no_input_reason(h: ca.SX, x_e: ca.SX, model: CompiledModel) -> str:
-    """Why a barrier whose one-step value ignores the input cannot be enforced, and what helps."""
+def inner_forms(
+    spec: Barrier, ctx: CompileContext, path: tuple
+) -> list[tuple[CompiledForm, float]]:
+    """(form, gamma) of each inner order 1 .. order - 1, checked as class-K at its gamma."""
+    if len(spec.inner) > spec.order - 1:
+        ctx.error(
+            (*path, "inner"),
+            f"{len(spec.inner)} inner class-K terms for order: {spec.order} "
+            f"(one per order below the last: {spec.order - 1})",
+        )
+        return []
+    terms = []
+    for k in range(spec.order - 1):
+        term = spec.inner[k] if k < len(spec.inner) else InnerClassK()
+        where = (*path, "inner", k)
+        built = form_expression(term, ctx, where)
+        if built is None:
+            continue
+        form = CompiledForm(f"{spec.name} order {k + 1}", term.form, built[1], built[0], True)
+        problem = class_k_problem(form, np.array([term.gamma]), term.h_max)
+        if problem is not None:
+            key = FORM_KEY.get(term.form, "form")
+            ctx.error((*where, key), f"not a class-K form: {problem}")
+            continue
+        terms.append((form, term.gamma))
+    return terms
+
+
+def high_order_barrier(spec: Barrier, h, now, ahead, u, ctx: CompileContext, path):
+    """psi_(order-1) of the discrete high-order CBF (h itself for order 1), or None with the
+    problem recorded: each psi_k with k < order - 1 must be out of the input's reach."""
+    terms = inner_forms(spec, ctx, path)
+    if len(terms) != spec.order - 1:
+        return None
+    psi = h
+    for k, (form, gamma) in enumerate(terms, start=1):
+        psi_next = ca.substitute(psi, now, ahead)
+        if ca.depends_on(psi_next, u):
+            ctx.error(
+                (*path, "order"),
+                f"the input reaches h within {k} step{'s' if k > 1 else ''}: the relative degree "
+                f"is {k}, so declare order: {k} (got order: {spec.order})",
+            )
+            return None
+        psi = psi_next - (psi - form.saturated(psi, gamma))
+    return psi
+
+
+def input_blind_reason(spec: Barrier, h: ca.SX, x_e: ca.SX, model: CompiledModel) -> str:
+    """Why a barrier whose row the input cannot reach is refused, and what helps."""
     if not ca.depends_on(h, x_e):
-        return "does not depend on the ego's state: the filter has nothing to enforce"
+        return "h does not depend on the ego's state: the filter has nothing to enforce"
+    m, method = spec.order, model.integrator
+    ahead = f"h(x+) does not depend on the input after one {method} step"
+    if m > 1:
+        ahead = f"h does not depend on the input after {m} {method} steps"
     return (
-        f"h(x+) does not depend on the input after one {model.integrator} step of "
-        f"{model.dt_s:g} s of model '{model.name}' (relative degree above one for this step), so "
-        "its CBF row would constrain nothing; use integrator: rk4, sub-steps (dynamics dt_s) or "
-        "a higher-order barrier (with the velocity, like the shipped collision barrier)"
+        f"{ahead} of {model.dt_s:g} s of the ego's model (its relative degree is above {m}), "
+        f"so its row would constrain nothing. Declare order: {m + 1} (the discrete high-order "
+        "CBF), or use integrator: rk4 or sub-steps (dynamics dt_s) so the input reaches h sooner"
     )
+
+
+def param_size(b: CompiledBarrier, n_obstacles: int) -> int:
+    """Length of a barrier's block of a rows function's `params`: its own params, then, for an
+    obstacle barrier, every obstacle's [x, y, r] (obstacles are fixed within an episode)."""
+    return len(b.param_names) + (OBSTACLE_SIZE * n_obstacles if b.per_obstacle else 0)
+
+
+def row_slots(b: CompiledBarrier, block, x, theta, others, n_obstacles: int):
+    """(own params, [(x_other, theta_other, slot)]) of barrier b's rows: a pairwise barrier
+    per neighbour slot of `others` = (X_others, Theta_others, nx, n_params, count), slot its
+    index; an obstacle barrier per obstacle in `block`; a single barrier once, with the agent
+    itself as "other" (slot None for both)."""
+    if b.per_obstacle:
+        own, geometry = block[: len(b.param_names)], block[len(b.param_names) :]
+        empty = ca.SX.sym("none", 0)
+        rows = [
+            (geometry[j * OBSTACLE_SIZE : (j + 1) * OBSTACLE_SIZE], empty, None)
+            for j in range(n_obstacles)
+        ]
+        return own, rows
+    if not b.pairwise:
+        return block, [(x, theta, None)]
+    xo, to, nxo, npo, count = others
+    rows = [(xo[j * nxo : (j + 1) * nxo], to[j * npo : (j + 1) * npo], j) for j in range(count)]
+    return block, rows
 
 
 def build_rows_function(
@@ -315,34 +420,31 @@ def build_rows_function(
     model: CompiledModel,
     other_model: CompiledModel,
     n_others: int,
+    n_obstacles: int = 0,
     bounds: StateBoundRows | None = None,
 ) -> ca.Function:
     """All of an agent's barrier rows in one function: every pairwise barrier against
-    `n_others` neighbour slots, every single barrier once, in that barrier order, then the
-    state-bound rows (if given).
+    `n_others` neighbour slots, every obstacle barrier against the `n_obstacles` obstacles,
+    every single barrier once, in that barrier order, then the state-bound rows (if given).
 
     (x, u, X_others, theta, Theta_others, params) -> (h, h_next, grad) with X_others /
-    Theta_others row by row and params the barriers' params concatenated; grad is rows x nu
-    (row-major when flattened by NativeFunction: column-major of its transpose)."""
+    Theta_others row by row and params the barriers' blocks concatenated (`param_size`); grad is
+    rows x nu (row-major when flattened by NativeFunction: column-major of its transpose)."""
     nx, nu, npo = model.nx, model.nu, len(other_model.param_names)
     x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
     xo, to = ca.SX.sym("X_others", n_others * other_model.nx), ca.SX.sym("Theta", n_others * npo)
     theta = ca.SX.sym("theta", len(model.param_names))
-    sizes = [len(b.param_names) for b in barriers]
+    sizes = [param_size(b, n_obstacles) for b in barriers]
     params = ca.SX.sym("params", sum(sizes))
+    others = (xo, to, other_model.nx, npo, n_others)
     hs, hns, grads = [], [], []
     start = 0
     for b, size in zip(barriers, sizes, strict=True):
         pb = params[start : start + size]
         start += size
-        slots = range(n_others) if b.pairwise else [None]
-        for j in slots:
-            if j is None:  # a single barrier: "other" is the agent itself
-                xo_j, to_j = x, theta
-            else:
-                xo_j = xo[j * other_model.nx : (j + 1) * other_model.nx]
-                to_j = to[j * npo : (j + 1) * npo]
-            h, hn, g = b.row_fn(x, u, xo_j, pb, theta, to_j)
+        own, rows = row_slots(b, pb, x, theta, others, n_obstacles)
+        for xo_j, to_j, _ in rows:
+            h, hn, g = b.row_fn(x, u, xo_j, own, theta, to_j)
             hs.append(h)
             hns.append(hn)
             grads.append(g.T)

@@ -17,6 +17,7 @@ from asrl_cli.model.barriers import (
     compile_barrier,
     compile_state_bounds,
 )
+from asrl_cli.model.classk_forms import CompiledForm, coefficients, compile_forms
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel, compile_model, resolve_dynamics
 from asrl_cli.scenario.expressions import Namespace
@@ -83,6 +84,8 @@ class CompiledScenario:
     gamma_groups: list[str]
     max_agents: int
     fallback_fn: ca.Function | None  # ego state -> input, for infeasible.policy 'brake'
+    forms: dict[str, CompiledForm] = field(default_factory=dict)  # class-K form per gamma group
+    state_weights: dict[str, np.ndarray] = field(default_factory=dict)  # MPC Q per role
     state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
 
     @property
@@ -170,10 +173,11 @@ def compile_scenario(loaded: LoadedScenario):
                 lambda a=agent: ego_model.params(a.safety.filter_model),
             )
         weights = agent.nominal.state_weights
-        if len(weights) != ego_model.nx:
+        if weights is not None and len(weights) != ego_model.nx:
             ctx.error(
                 ("agents", role, "nominal", "state_weights"),
-                f"needs {ego_model.nx} values (one per state), got {len(weights)}",
+                f"needs {ego_model.nx} values (one per state component: "
+                f"{_components(ego_model)}), got {len(weights)}",
             )
 
     by_name = {b.name: (i, b) for i, b in enumerate(spec.safety.barriers)}
@@ -195,12 +199,11 @@ def compile_scenario(loaded: LoadedScenario):
         "others": _plan(spec.agents.others, "others", others_barriers, by_name, ctx),
     }
     plans["ego"].filter_model = ego_filter
-    for j, b in enumerate(plans["others"].barriers):
-        if not b.pairwise:
+    for i, b in enumerate(spec.safety.barriers):
+        if b.for_each == "obstacle" and not world.obstacles:
             ctx.error(
-                ("agents", "others", "safety", "barriers", j),
-                f"barrier '{b.name}' is not `for_each: other`: the other robots' filters "
-                "take pairwise barriers only",
+                ("safety", "barriers", i, "for_each"),
+                "for_each: obstacle, but the world has no obstacles (world.obstacles)",
             )
     if plans["others"].barriers and plans["others"].gamma is None:
         ctx.error(("agents", "others", "safety"), "others enforce barriers: set their `gamma`")
@@ -219,6 +222,7 @@ def compile_scenario(loaded: LoadedScenario):
     if largest > max_agents:
         ctx.error(("world", "max_agents"), f"is {max_agents}, below n_agents up to {largest}")
     fallback = _fallback(spec, ego_model, ctx)
+    forms = class_k_forms(spec.safety.class_k, groups, plans["others"], ctx)
     ctx.raise_if_any()
     return CompiledScenario(
         loaded=loaded,
@@ -228,8 +232,26 @@ def compile_scenario(loaded: LoadedScenario):
         gamma_groups=groups,
         max_agents=max_agents,
         fallback_fn=fallback,
+        forms=forms,
+        state_weights={
+            role: ego_model.default_state_weights()
+            if getattr(spec.agents, role).nominal.state_weights is None
+            else np.asarray(getattr(spec.agents, role).nominal.state_weights, dtype=float)
+            for role in ("ego", "others")
+        },
         state_bounds=compile_state_bounds(ego_filter or ego_model),
     )
+
+
+def class_k_forms(class_k, ego_groups: list[str], others: AgentSafetyPlan | None, ctx):
+    """The class-K form of every gamma group in use, checked for the gammas it takes: the
+    ego's (its value or range) and the other agents' fixed gamma."""
+    uses = {g: coefficients(class_k) for g in ego_groups}
+    if others is not None and others.gamma is not None:
+        for b in others.barriers:
+            uses[b.group] = np.union1d(uses.get(b.group, []), [others.gamma])
+    od = set(ego_groups) if class_k.gamma == "optimal_decay" else set()
+    return compile_forms(class_k, uses, od, ctx)
 
 
 def compile_barriers(spec, ego_model, other_model, ctx, prediction_params) -> dict:
@@ -284,8 +306,21 @@ def filter_model_for(agent, role: str, own, other, resolve, ctx, dt: float | Non
 def _check_navigation_model(model: CompiledModel | None, ctx: CompileContext) -> None:
     if model is None:
         return
-    if model.state.sizes.get("p") != 2:
-        ctx.error(("dynamics",), "navigation robots need a planar position state 'p' of size 2")
+    if model.role_slice("position") is None:
+        ctx.error(
+            ("dynamics",),
+            "navigation robots need a planar position: a state of size 2 named p, or declared "
+            f"with roles: {{position: NAME}} (states: {model.state.sizes})",
+        )
+
+
+def _components(model: CompiledModel) -> str:
+    """The state components in order, e.g. 'p[0], p[1], theta, v'."""
+    return ", ".join(
+        f"{name}[{k}]" if size > 1 else name
+        for name, size in model.state.sizes.items()
+        for k in range(size)
+    )
 
 
 def _plan(agent: Agent, role: str, barriers, by_name, ctx: CompileContext) -> AgentSafetyPlan:

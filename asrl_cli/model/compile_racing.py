@@ -3,7 +3,7 @@ ego's barriers (walls, opponents) with their gamma groups, and the track with it
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -15,13 +15,20 @@ from asrl_cli.model.barriers import (
     compile_barrier,
     compile_state_bounds,
 )
-from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan, filter_model_for
+from asrl_cli.model.classk_forms import CompiledForm
+from asrl_cli.model.compile import (
+    AgentSafetyPlan,
+    _fallback,
+    _plan,
+    class_k_forms,
+    filter_model_for,
+)
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.scenario.errors import Problem
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
 
-CAR_STATES = {"p": 2, "psi": 1, "v": 1}
+CAR_ROLES = ("position", "heading", "speed")
 CAR_INPUTS = {"a": 1, "beta": 1}
 TRACK_CONTEXT = (
     "track_heading",
@@ -45,6 +52,7 @@ class CompiledRacing:
     max_opponents: int
     fallback_fn: ca.Function | None
     track_path: Path
+    forms: dict[str, CompiledForm] = field(default_factory=dict)  # class-K form per gamma group
     state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
 
     @property
@@ -147,6 +155,12 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         )
         if compiled is not None:
             barriers[b.name] = compiled
+    for i, b in enumerate(spec.safety.barriers):
+        if b.for_each == "obstacle":
+            ctx.error(
+                ("safety", "barriers", i, "for_each"),
+                "for_each: obstacle: racing worlds have no obstacles (navigation worlds do)",
+            )
     plan = _plan(agents.ego, "ego", barriers, by_name, ctx)
     plan.filter_model = ego_filter
     groups = list(dict.fromkeys(b.group for b in plan.barriers))
@@ -159,6 +173,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             f"is {max_opponents}, below count {agents.opponents.count}",
         )
     fallback = _fallback(spec, ego, ctx)  # evaluated with the true params
+    forms = class_k_forms(spec.safety.class_k, groups, None, ctx)
     ctx.raise_if_any()
     return CompiledRacing(
         loaded=loaded,
@@ -170,19 +185,21 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         max_opponents=max_opponents,
         fallback_fn=fallback,
         track_path=track_path,
+        forms=forms,
         state_bounds=compile_state_bounds(ego_filter),
     )
 
 
 def _check_car(model: CompiledModel, role: str, ctx: CompileContext) -> None:
-    """Racing cars are driven by planners that command (a, beta) and read p, psi, v."""
+    """Racing cars are driven by planners that command (a, beta) and read the position,
+    heading and speed roles (p, psi, v in the built-in cars)."""
     path = ("agents", role, "dynamics")
-    for name, size in CAR_STATES.items():
-        if model.state.sizes.get(name) != size:
+    for name in CAR_ROLES:
+        if model.role_slice(name) is None:
             ctx.error(
                 path,
-                f"a racing car model needs a state '{name}' of size {size} "
-                f"(states: {model.state.sizes})",
+                f"a racing car model needs a {name} (roles: {{{name}: NAME}}; roles found: "
+                f"{model.roles or 'none'}, states: {model.state.sizes})",
             )
     if model.input.sizes != CAR_INPUTS:
         ctx.error(path, f"a racing car model takes inputs {CAR_INPUTS}, got {model.input.sizes}")

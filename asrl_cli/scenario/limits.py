@@ -92,6 +92,19 @@ MAX_SQP_ITERATIONS = 50
 MAX_NEIGHBOURS = MAX_AGENTS
 """Observed neighbours (at most the other agents there can be)."""
 
+MAX_OBSTACLES = 64
+"""Static obstacles of a navigation world (world.obstacles) and observed obstacles. Each is a
+row of every `for_each: obstacle` barrier in the ego's QP and in every other robot's compiled
+filter, and 4 observation values."""
+
+MAX_POLYGON_VERTICES = 256
+"""Vertices of one polygon obstacle: every vertex's edge is tested for entry every step."""
+
+MAX_BARRIER_ORDER = 4
+"""`order:` of a higher-order barrier (the shipped models have relative degree 1 or 2): each
+order substitutes the one-step prediction into the barrier once more, so its row and the
+generated C code grow with it. A barrier has at most MAX_BARRIER_ORDER - 1 `inner:` terms."""
+
 # --------------------------------------------------------------------------- training
 
 MAX_TRAIN_STEPS = 10_000_000_000

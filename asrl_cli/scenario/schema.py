@@ -89,8 +89,40 @@ VectorSize = Annotated[int, Field(ge=1, le=limits.MAX_VECTOR_SIZE)]
 """Size of one state or input vector."""
 
 
+class Roles(Strict):
+    """Which of a model's states the world reads: where a robot is, where it points, how fast.
+
+    A role left out falls back to a conventional name: position `p`, velocity `v` if it has
+    size 2, speed `v` if it has size 1; heading has no default. The built-in models declare
+    theirs (`asrl_cli/model/library/`)."""
+
+    position: str | None = Field(
+        None,
+        description="A state of size 2, the planar position in m: starts, goals, collisions, "
+        "distances and observations use it (navigation and racing need one).",
+    )
+    velocity: str | None = Field(
+        None,
+        description="A state of size 2, the planar velocity in m/s: observed, and held at 0 in "
+        "the nominal MPC's target.",
+    )
+    heading: str | None = Field(
+        None,
+        description="A state of size 1, the heading in rad: navigation starts face the goal, "
+        "racing starts face along the track; its default MPC state weight is 0.",
+    )
+    speed: str | None = Field(
+        None,
+        description="A state of size 1, the forward speed in m/s along the heading: observed "
+        "as a planar velocity when there is no velocity role (racing: the planners' speed).",
+    )
+
+
 class DynamicsModel(Strict):
-    """A dynamics model written in the DSL: named state/input vectors and an ODE per state."""
+    """A dynamics model written in the DSL: named state/input vectors and an ODE per state.
+
+    A state of size 1 is a scalar in expressions and also a vector of one: `theta` and
+    `theta[0]` are the same."""
 
     name: str | None = Field(None, description="Model name (informational).")
     state: dict[str, VectorSize] = Field(
@@ -115,6 +147,10 @@ class DynamicsModel(Strict):
         default_factory=dict,
         description="[low, high] per state or input vector. Inputs are bounds of the safety QP "
         "and of every controller; states are clipped after each step.",
+    )
+    roles: Roles = Field(
+        default_factory=Roles,
+        description="Which states are the position, velocity, heading and speed (see Roles).",
     )
     integrator: Literal["euler", "rk4"] = Field("euler", description="Discretisation of `ode`.")
     dt_s: float | None = Field(
@@ -147,6 +183,33 @@ class DynamicsRef(Strict):
 
 
 # ----------------------------------------------------------------------------- world
+
+
+class CircleObstacle(Strict):
+    """A disc no robot may enter: the ego's centre inside it is a collision."""
+
+    p: tuple[Sampled, Sampled] = Field(
+        description="Centre [x, y] in m; each a number or a distribution drawn per episode."
+    )
+    r: Sampled = Field(description="Radius in m (grow it by the robot's size), drawn per episode.")
+
+
+class PolygonObstacle(Strict):
+    """A polygon no robot may enter, e.g. a keep-out zone. In barriers it is its bounding circle
+    (`obstacle.p` the vertices' mean, `obstacle.r` the farthest vertex from it)."""
+
+    polygon: list[tuple[float, float]] = Field(
+        min_length=3,
+        max_length=limits.MAX_POLYGON_VERTICES,
+        description="Vertices [[x, y], ...] in m, in order (either direction); at most "
+        f"{limits.MAX_POLYGON_VERTICES} (each is tested for entry every step).",
+    )
+    offset: tuple[Sampled, Sampled] = Field(
+        (0.0, 0.0), description="Shift [dx, dy] of every vertex, drawn per episode."
+    )
+
+
+Obstacle = CircleObstacle | PolygonObstacle
 
 
 AgentCount = Annotated[int, Field(ge=2, le=limits.MAX_AGENTS)]
@@ -201,6 +264,17 @@ class NavigationWorld(Strict):
         ge=1,
         le=limits.MAX_SAMPLE_TRIES,
         description="Rejection-sampling tries per start/goal.",
+    )
+    obstacles: list[Obstacle] = Field(
+        default_factory=list,
+        max_length=limits.MAX_OBSTACLES,
+        description="Static obstacles, placed per episode: drawn in renders, observed (see "
+        "observation.obstacles), an ego inside one collides, and barriers with `for_each: "
+        f"obstacle` get one row per obstacle; at most {limits.MAX_OBSTACLES} (each is a QP row "
+        "of every obstacle barrier and 4 observation values).",
+    )
+    obstacle_clearance_m: float = Field(
+        1.0, ge=0, description="Starts and goals lie at least this far outside every obstacle."
     )
 
     @model_validator(mode="after")
@@ -322,8 +396,11 @@ class Nominal(Strict):
         description="MPC horizon in steps (notes 2.5: ego 10, others 12); at most "
         f"{limits.MAX_MPC_HORIZON}: it is unrolled in generated C code.",
     )
-    state_weights: list[float] = Field(
-        [10.0, 10.0, 1.0, 1.0], description="Diagonal of Q (paper appendix)."
+    state_weights: list[float] | None = Field(
+        None,
+        description="Diagonal of Q, one weight per state component. Default from the model's "
+        "roles: 10 on the position, 0 on the heading, 1 elsewhere (the paper's [10, 10, 1, 1] "
+        "for the double integrator).",
     )
     input_weight: float = Field(0.02, gt=0, description="R = input_weight * I (paper appendix).")
     constrained: bool = Field(
@@ -490,11 +567,61 @@ class RacingAgents(Strict):
 # ----------------------------------------------------------------------------- safety
 
 
+class ClassKForm(Strict):
+    """A class-K function alpha of the discrete CBF condition h(x+) >= h(x) - alpha(h(x)), with
+    the group's coefficient gamma (fixed, OD-CBF or the policy's) as its parameter.
+
+    Each form is checked where it is used, for every gamma it can take, on a grid of h in
+    [-h_max, h_max]: alpha(0) = 0, alpha increasing with alpha(h) > 0 for h > 0 and < 0 for
+    h < 0 (outside the safe set it pulls h back), and alpha(h) <= h for h >= 0 (in discrete
+    time a larger decrease could step out of the safe set). A form that fails is refused with
+    its position. The filter uses alpha clipped to [-|h|, |h|]: a no-op wherever the check
+    passed, and beyond h_max it keeps h(x+) >= 0 on feasible steps."""
+
+    form: Literal["linear", "power", "exponential", "expression"] = Field(
+        "linear",
+        description="linear: alpha(h) = gamma * h (the paper's). power: gamma * sign(h) * "
+        "|h|^exponent. exponential: gamma * sign(h) * (1 - exp(-rate * |h|)) / rate (slope gamma "
+        "at the boundary, at most gamma / rate far from it). expression: `alpha`, written in h "
+        "and gamma. OD-CBF needs gamma to enter alpha linearly (every form but some expressions).",
+    )
+    exponent: float | None = Field(
+        None, gt=0, description="power: the exponent (1 is linear; below 1 fails alpha(h) <= h)."
+    )
+    rate: float | None = Field(None, gt=0, description="exponential: the rate, 1 / units of h.")
+    alpha: Expression | None = Field(
+        None,
+        description="expression: alpha in terms of `h` and `gamma`, e.g. 'gamma * h * abs(h)'.",
+    )
+    h_max: float = Field(
+        10.0,
+        gt=0,
+        description="The form is checked on h in [-h_max, h_max]: the largest |h| of the "
+        "group's barriers that the form must be right for (e.g. gamma * h^3 <= h needs "
+        "gamma * h_max^2 <= 1).",
+    )
+
+
+class InnerClassK(ClassKForm):
+    """The class-K term of one inner order of a higher-order barrier, with its own fixed gamma
+    (the policy and OD-CBF set only the last order's, the barrier's group)."""
+
+    gamma: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="Its coefficient. 1 keeps the safe set largest: psi_1 = h(x+), the next "
+        "step's h; smaller values start braking earlier.",
+    )
+
+
 class Barrier(Strict):
     """A control barrier function h >= 0 on the safe set, written as an expression.
 
-    Inside `h`, `ego` is the agent that enforces the barrier and `other` the neighbour when
-    `for_each: other` is set. The filter enforces h(x+) - h(x) >= -gamma * h(x)."""
+    Inside `h`, `ego` is the agent that enforces the barrier, `other` the neighbour when
+    `for_each: other` is set, and `obstacle` (`obstacle.p`, `obstacle.r`) the static obstacle
+    with `for_each: obstacle`. The filter enforces h(x+) >= h(x) - alpha(h(x)), with the
+    class-K form alpha of the barrier's gamma group (linear: alpha(h) = gamma * h)."""
 
     name: str = Field(description="Name used by agents' safety.barriers and in diagnostics.")
     h: Expression = Field(description="The barrier value.")
@@ -502,16 +629,37 @@ class Barrier(Strict):
         default_factory=dict, description="Named sub-expressions, evaluated in order."
     )
     params: dict[str, float] = Field(default_factory=dict, description="Default parameter values.")
-    for_each: Literal["other"] | None = Field(
-        None, description="'other': one constraint per neighbour; omitted: a single constraint."
+    for_each: Literal["other", "obstacle"] | None = Field(
+        None,
+        description="'other': one constraint per neighbour; 'obstacle': one per static obstacle "
+        "of the world, which `h` reads as `obstacle.p` (centre) and `obstacle.r` (radius); "
+        "omitted: a single constraint.",
     )
     gamma: str = Field("default", description="The gamma group (safety dimension) it belongs to.")
+    order: int = Field(
+        1,
+        ge=1,
+        le=limits.MAX_BARRIER_ORDER,
+        description=f"The barrier's relative degree under the filter's model (at most "
+        f"{limits.MAX_BARRIER_ORDER}): the steps the "
+        "input needs to reach h (a distance under a double integrator with euler: 2). Order m "
+        "is the discrete high-order CBF: psi_0 = h, psi_k(x) = psi_(k-1)(x+) - psi_(k-1)(x) + "
+        "alpha_k(psi_(k-1)(x)), and the filter enforces the group's class-K condition on "
+        "psi_(m-1); h >= 0 then holds on feasible steps from states where every psi_k >= 0.",
+    )
+    inner: list[InnerClassK] = Field(
+        default_factory=list,
+        max_length=limits.MAX_BARRIER_ORDER - 1,
+        description="The class-K terms alpha_1 .. alpha_(order-1), one per inner order "
+        "(missing ones: linear with gamma 1).",
+    )
 
 
-class ClassK(Strict):
-    """The class-K function of the discrete CBF condition and how gamma is chosen."""
+class ClassK(ClassKForm):
+    """The class-K function of the discrete CBF condition and how gamma is chosen.
 
-    form: Literal["linear"] = Field("linear", description="alpha(h) = gamma * h.")
+    `form` and its keys apply to every gamma group; `groups` gives single groups their own."""
+
     gamma: Literal["fixed", "optimal_decay", "adaptive"] = Field(
         "adaptive",
         description="fixed: S-CBF with `value`. optimal_decay: OD-CBF (Zeng et al. 2021), gamma "
@@ -526,6 +674,13 @@ class ClassK(Strict):
     )
     decay_penalty: float = Field(
         1e4, ge=0, description="OD-CBF weight of (gamma - value)^2 (authors' racing value 1e4)."
+    )
+    groups: dict[str, ClassKForm] = Field(
+        default_factory=dict,
+        max_length=limits.MAX_BARRIERS,
+        description="A class-K form per gamma group (a barrier's `gamma:`), instead of the one "
+        "above, e.g. {keep_out: {form: power, exponent: 3, h_max: 1}}. gamma and range stay "
+        "shared.",
     )
 
     @model_validator(mode="after")
@@ -615,6 +770,13 @@ class Observation(Strict):
         description="k closest agents observed (default: navigation max_agents - 1, racing "
         "max_count; racing orders opponents by track distance). Rows are zero-padded and carry "
         "a 1/0 presence flag.",
+    )
+    obstacles: int | None = Field(
+        None,
+        ge=0,
+        le=limits.MAX_OBSTACLES,
+        description="Navigation: k closest obstacles observed as rows [present, dx, dy, r] "
+        "after the neighbours (default: all of world.obstacles; none without obstacles).",
     )
 
 
