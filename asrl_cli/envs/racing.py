@@ -39,6 +39,18 @@ from asrl_cli.worlds.lidar import Lidar
 OUTCOMES = ("won", "finished_not_first", "crashed_car", "crashed_wall", "timed_out")
 PREVIEW_M = np.arange(1.0, 11.0)  # track preview points ahead of the ego, m (paper: 10 over 10 m)
 CONTEXT_COLUMN = {name: i for i, name in enumerate(TRACK_CONTEXT)}
+# What depends on the track: switched together when an episode draws its track (reset).
+TRACK_ATTRIBUTES = (
+    "track",
+    "raceline",
+    "segments",
+    "pursuit",
+    "lidar",
+    "local_planner",
+    *("_ds", "_n_table", "_t_heading", "_t_curv", "_t_wl", "_t_wr", "_t_rl", "_t_vrl"),
+    *("_lin", "_lin_slope"),
+    "_render_cache",  # rendering's boundary polylines, drawn anew for another track
+)
 OPP_FEATURES = 6  # present, ds, dey, dv, sin dpsi, cos dpsi
 EGO_FEATURES = 6 + 2 * PREVIEW_M.size  # v, ey, sin/cos epsi, widths; curvature and raceline ahead
 
@@ -87,7 +99,6 @@ class RacingEnv(gym.Env):
         self.render_mode = render_mode
         self.model, self.opp_model = compiled.model, compiled.opponent_model
         self.class_k = spec.safety.class_k
-        self.track, self.raceline = compiled.track_and_raceline()
         ego = spec.agents.ego
         self.e2e = ego.nominal.kind == "local_plan"
         n_gamma = len(compiled.gamma_groups) if self.class_k.gamma == "adaptive" else 0
@@ -120,7 +131,6 @@ class RacingEnv(gym.Env):
         used_f = [k for k in TRACK_CONTEXT if k in fparams]
         self._ctx_filter_cols = np.array([fparams.index(k) for k in used_f], np.intp)
         self._ctx_of_filter = np.array([TRACK_CONTEXT.index(k) for k in used_f], np.intp)
-        self._tables()
         self.rows_per_barrier = [
             self.max_opp if b.pairwise else 1 for b in compiled.ego_plan.barriers
         ]
@@ -152,25 +162,15 @@ class RacingEnv(gym.Env):
         )
         self._rows_fn = NativeFunction(rows)
         self.filter.attach_stage(rows)  # the SQP iterations as compiled calls of these rows
-        self.segments = TrackSegments(self.track)
         self._footprint_diagonal = float(np.hypot(world.car_length_m, world.car_width_m))
-        self.pursuit = PurePursuit(self.raceline)
-        self.pursuit.use_track(self.track)
         self._pursuit_command = pursuit_command()  # compiled steer + speed laws, all cars at once
-        behaviour = spec.agents.opponents.behaviour
-        self.lidar = (
-            Lidar(self.track, n_beams=world.lidar_beams, fov_rad=world.lidar_fov_rad)
-            if behaviour.planner == "follow_the_gap"
-            else None
-        )
-        self.gap = FollowTheGap(world.lidar_beams, world.lidar_fov_rad) if self.lidar else None
-        self.local_planner = FrenetLocalPlanner(
-            self.track,
-            l_min_m=ego.nominal.lookahead_min_m,
-            l_max_m=ego.nominal.lookahead_max_m,
-            l_scale_mps=ego.nominal.lookahead_scale_mps,
-            v_max_mps=ego.nominal.v_max_mps,
-        )
+        follows_gap = spec.agents.opponents.behaviour.planner == "follow_the_gap"
+        self.gap = FollowTheGap(world.lidar_beams, world.lidar_fov_rad) if follows_gap else None
+        # Every track the scenario races on (world.track, or each of its choice) with what
+        # depends on it, built once here; reset switches to the episode's track.
+        self._track_worlds = [self._track_world(*pair) for pair in compiled.tracks_and_racelines()]
+        self._track_probabilities = compiled.track_probabilities
+        self.__dict__.update(self._track_worlds[0])
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
         exact = exact and (self._bounds is None or self._bounds.affine_in_u)
         self._sqp_iterations = 0 if exact else spec.safety.solver.sqp_iterations
@@ -179,6 +179,35 @@ class RacingEnv(gym.Env):
         self.qp_log = SolveLog()  # ego QP solve times, for benchmarks
 
     # ------------------------------------------------------------------ track tables
+
+    def _track_world(self, track, raceline) -> dict:
+        """Make `track` the env's track (its tables, wall segments, pursuit, LiDAR and local
+        planner) and return those attributes (TRACK_ATTRIBUTES), to switch back to it."""
+        world, nominal = self.world, self.compiled.spec.agents.ego.nominal
+        self.track, self.raceline = track, raceline
+        self._render_cache = None
+        self._tables()
+        self.segments = TrackSegments(track)
+        self.pursuit = PurePursuit(raceline)
+        self.pursuit.use_track(track)
+        self.lidar = None
+        if self.gap is not None:
+            self.lidar = Lidar(track, n_beams=world.lidar_beams, fov_rad=world.lidar_fov_rad)
+        self.local_planner = FrenetLocalPlanner(
+            track,
+            l_min_m=nominal.lookahead_min_m,
+            l_max_m=nominal.lookahead_max_m,
+            l_scale_mps=nominal.lookahead_scale_mps,
+            v_max_mps=nominal.v_max_mps,
+        )
+        return {name: getattr(self, name) for name in TRACK_ATTRIBUTES}
+
+    def _draw_track(self, rng: np.random.Generator) -> str:
+        """Switch to the episode's track (a choice's draw; no draw for a single track)."""
+        if self._track_probabilities is not None:
+            k = int(rng.choice(len(self._track_worlds), p=self._track_probabilities))
+            self.__dict__.update(self._track_worlds[k])
+        return self.track.name
 
     def _tables(self, ds: float = 0.05) -> None:
         """Track context on a fine uniform grid: index lookups instead of spline calls in the
@@ -219,6 +248,7 @@ class RacingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng, spec, world = self.np_random, self.compiled.spec, self.world
+        track_name = self._draw_track(rng)  # first: the rest of the episode is on it
         options = options or {}
         n_opp = int(options.get("n_opponents", spec.agents.opponents.count))
         if not 0 <= n_opp <= self.max_opp:
@@ -319,7 +349,8 @@ class RacingEnv(gym.Env):
         self._plan = None
         self.last_filter = None
         self.race.rank_history.append(self._rank())
-        return self._observe(), {"n_opponents": n_opp, "speed_scale": scale.tolist()}
+        info = {"n_opponents": n_opp, "speed_scale": scale.tolist(), "track": track_name}
+        return self._observe(), info
 
     def _make_lattices(self, n: int) -> list[LatticePlanner]:
         """Lattice planners: the ego's (ablation) and the opponents' (if they use it)."""

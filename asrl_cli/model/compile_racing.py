@@ -19,7 +19,10 @@ from asrl_cli.model.compile import AgentSafetyPlan, _fallback, _plan, filter_mod
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.scenario.errors import Problem
+from asrl_cli.scenario.limits import MAX_TRACK_CHOICES
+from asrl_cli.scenario.loader import path_to_str
 from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
+from asrl_cli.scenario.schema import TrackChoice
 
 CAR_STATES = {"p": 2, "psi": 1, "v": 1}
 CAR_INPUTS = {"a": 1, "beta": 1}
@@ -44,8 +47,10 @@ class CompiledRacing:
     gamma_groups: list[str]
     max_opponents: int
     fallback_fn: ca.Function | None
-    track_path: Path
+    track_paths: list[Path]  # world.track, or every entry of its choice
     state_bounds: StateBoundRows | None = None  # the ego filter's state-bound rows
+    # Of a choice of 2 or more, one per track_paths entry (None: one track, nothing drawn).
+    track_probabilities: list[float] | None = None
 
     @property
     def spec(self):
@@ -55,17 +60,30 @@ class CompiledRacing:
     def name(self) -> str:
         return self.loaded.spec.name
 
+    @property
+    def track_path(self) -> Path:
+        """The track (the first one of a choice)."""
+        return self.track_paths[0]
+
     def track_and_raceline(self):
+        """The track and its raceline (the first ones of a choice)."""
+        return self.tracks_and_racelines()[0]
+
+    def tracks_and_racelines(self) -> list:
+        """[(track, raceline)] of every track the scenario races on, loaded once per process."""
         world = self.spec.world
-        return load_track(
-            str(self.track_path),
-            world.raceline_margin_m,
-            world.raceline_v_max_mps,
-            world.raceline_a_lat_mps2,
-        )
+        return [
+            load_track(
+                str(path),
+                world.raceline_margin_m,
+                world.raceline_v_max_mps,
+                world.raceline_a_lat_mps2,
+            )
+            for path in self.track_paths
+        ]
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=MAX_TRACK_CHOICES + 8)
 def load_track(path: str, margin_m: float, v_max: float, a_lat: float):
     """Track and its raceline (the track file's own, else the minimum-curvature one), built
     once per process and setting."""
@@ -92,26 +110,7 @@ def resolve_track(name: str, base_dir: Path) -> Path | None:
 def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> CompiledRacing:
     spec, world = loaded.spec, loaded.spec.world
     agents = spec.agents
-    track_path = resolve_track(world.track, loaded.path.parent)
-    if track_path is None:
-        shipped = ", ".join(sorted(p.stem for p in shipped_dir("tracks").glob("*.yaml")))
-        ctx.error(("world", "track"), f"no track '{world.track}' (shipped: {shipped})")
-    else:
-        from asrl_cli.worlds.track import TrackError
-
-        try:
-            load_track(
-                str(track_path),
-                world.raceline_margin_m,
-                world.raceline_v_max_mps,
-                world.raceline_a_lat_mps2,
-            )
-        except (TrackError, ValueError) as exc:
-            # The track file is at fault, not the scenario line naming it: the message starts
-            # with the track file (and its line:col where it has one).
-            named = ctx.marks.value(("world", "track")) if ctx.marks is not None else None
-            where = f" at {named}" if named is not None else ""
-            ctx.problems.append(Problem(None, "", f"{exc} (the track named by world.track{where})"))
+    track_paths = _racing_tracks(loaded, ctx)
     ego = model_for(agents.ego.dynamics, "ego")
     opponent = model_for(agents.opponents.dynamics, "opponents")
     ego_filter = model_for(agents.ego.dynamics, "ego", world.control_period_s)
@@ -169,9 +168,48 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
         gamma_groups=groups,
         max_opponents=max_opponents,
         fallback_fn=fallback,
-        track_path=track_path,
+        track_paths=track_paths,
         state_bounds=compile_state_bounds(ego_filter),
+        track_probabilities=(
+            world.track.probabilities() if len(track_paths) > 1 else None  # else no draw
+        ),
     )
+
+
+def _racing_tracks(loaded: LoadedScenario, ctx: CompileContext) -> list[Path]:
+    """The track files of world.track (one, or each entry of its choice), each loaded once
+    here with its raceline; a missing or unusable one is a problem at its entry."""
+    from asrl_cli.worlds.track import TrackError
+
+    world = loaded.spec.world
+    if isinstance(world.track, TrackChoice):
+        entries = [(("world", "track", "choice", i), n) for i, n in enumerate(world.track.choice)]
+    else:
+        entries = [(("world", "track"), world.track)]
+    paths = []
+    for where, name in entries:
+        path = resolve_track(name, loaded.path.parent)
+        if path is None:
+            shipped = ", ".join(sorted(p.stem for p in shipped_dir("tracks").glob("*.yaml")))
+            ctx.error(where, f"no track '{name}' (shipped: {shipped})")
+            continue
+        paths.append(path)
+        try:
+            load_track(
+                str(path),
+                world.raceline_margin_m,
+                world.raceline_v_max_mps,
+                world.raceline_a_lat_mps2,
+            )
+        except (TrackError, ValueError) as exc:
+            # The track file is at fault, not the scenario line naming it: the message starts
+            # with the track file (and its line:col where it has one).
+            named = ctx.marks.value(where) if ctx.marks is not None else None
+            at = f" at {named}" if named is not None else ""
+            ctx.problems.append(
+                Problem(None, "", f"{exc} (the track named by {path_to_str(where)}{at})")
+            )
+    return paths
 
 
 def _check_car(model: CompiledModel, role: str, ctx: CompileContext) -> None:

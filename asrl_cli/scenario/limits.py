@@ -39,6 +39,11 @@ MAX_TRACK_LENGTH_M = 25_000.0
 """Length of a track's centerline (the shipped general track: 165 m; the longest race circuits
 about 21 km). The track's geometry tables sample it every 5 cm."""
 
+MAX_TRACK_CHOICES = 16
+"""Tracks a racing scenario may draw from per episode (`world.track: {choice: [...]}`). Every
+one is loaded with its raceline and geometry tables when the env is built (a 5 km circuit:
+seconds and a few MB each)."""
+
 # --------------------------------------------------------------------------- expressions
 
 MAX_EXPRESSION_CHARS = 2000

@@ -230,6 +230,37 @@ class RacingStart(Strict):
     )
 
 
+class TrackChoice(Strict):
+    """Tracks to draw one of per episode, seeded by the episode's seed (so an episode is still
+    a function of scenario, controller and seed). Every listed track is loaded, with its
+    raceline, when the env is built; the observation does not depend on the track. `reset`
+    names the episode's track in its info (`info["track"]`)."""
+
+    choice: list[str] = Field(
+        min_length=1,
+        max_length=limits.MAX_TRACK_CHOICES,
+        description="Track files (relative to the scenario) or shipped names, at most "
+        f"{limits.MAX_TRACK_CHOICES}; a track may be listed more than once.",
+    )
+    weights: list[Annotated[float, Field(gt=0)]] | None = Field(
+        None,
+        description="Relative draw weights, one per listed track (default: equal).",
+    )
+
+    @model_validator(mode="after")
+    def _one_weight_per_track(self) -> TrackChoice:
+        if self.weights is not None and len(self.weights) != len(self.choice):
+            raise ValueError(
+                f"{len(self.weights)} weights for {len(self.choice)} tracks: give one per track"
+            )
+        return self
+
+    def probabilities(self) -> list[float]:
+        """The draw probability of each listed track."""
+        weights = self.weights or [1.0] * len(self.choice)
+        return [w / sum(weights) for w in weights]
+
+
 class RacingWorld(Strict):
     """Multi-agent racing on a track (paper appendix; reference notes section 3).
 
@@ -244,7 +275,11 @@ class RacingWorld(Strict):
     step (exact on arcs); the shipped car model and wall barriers use them."""
 
     kind: Literal["racing"]
-    track: str = Field(description="Track file (relative to the scenario) or shipped name.")
+    track: str | TrackChoice = Field(
+        description="Track file (relative to the scenario) or shipped name; or "
+        "`{choice: [a, b, ...], weights: [...]}` to draw one per episode (seeded by the "
+        "episode's seed; `weights` optional, default equal)."
+    )
     dt_s: float = Field(0.01, gt=0, description="Simulation step (paper: 100 Hz, RK4).")
     control_period_s: float = Field(
         0.02, gt=0, description="Planners and the safety filter act at this period (paper)."
