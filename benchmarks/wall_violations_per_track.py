@@ -1,6 +1,6 @@
 """The racing wall barriers per track, before and after the track_s context (run by hand):
 `nice -n 10 python benchmarks/wall_violations_per_track.py [--steps 5000] [--tracks all]
-[--before 6d623ad^] [--after HEAD] [--out docs/results/wall_barriers]`.
+[--before 6d623ad^] [--after HEAD] [--out docs/results/wall_barriers] [--rewrite]`.
 
 Issue 11, part 4: with the built-in controller at gamma 0.5 (racing_2opp, `--gamma 0.5`), the
 share of RL steps that end with a wall row h < 0 should be at most 2 % among the RL steps whose
@@ -26,8 +26,10 @@ count of h < 0 also counts h riding at 0 within the filter's row tolerance (1e-6
 sub-millimetre misses of the one-step prediction, so the shares below -1 um and -1 mm and the
 worst h are given beside it.
 
-Writes ``OUT/README.md`` (the table, the command, the versions), ``OUT/wall_violations.csv``
-and ``OUT/wall_violations.png`` (bars before/after per track, the 2 % goal as a line).
+Writes ``OUT/README.md`` (the table, its reading, the command, the versions),
+``OUT/wall_violations.csv`` and ``.json`` (the rows; the JSON with the run's meta, from which
+`--rewrite` redraws the rest) and ``OUT/wall_violations.png`` (bars before/after per track, the
+2 % goal as a line).
 """
 
 from __future__ import annotations
@@ -167,8 +169,11 @@ def git(*args: str) -> str:
 
 
 def write_outputs(out: Path, rows: list[dict], meta: dict) -> None:
-    """README.md (table, command, versions), wall_violations.csv, wall_violations.png."""
+    """README.md (table, reading, command, versions), wall_violations.csv, .json (rows and
+    meta: `--rewrite` redraws from it) and wall_violations.png."""
     out.mkdir(parents=True, exist_ok=True)
+    record = {"meta": meta, "rows": rows}
+    (out / "wall_violations.json").write_text(json.dumps(record, indent=1) + "\n")
     with (out / "wall_violations.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -211,10 +216,8 @@ def write_outputs(out: Path, rows: list[dict], meta: dict) -> None:
             crashes,
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", *reading(rows), "", "![wall h<0 per track](wall_violations.png)", ""]
     lines += [
-        "",
-        "![wall h<0 per track](wall_violations.png)",
-        "",
         "Made by (from the repository root; the shared track data beside it):",
         "",
         f"    {meta['command']}",
@@ -225,6 +228,31 @@ def write_outputs(out: Path, rows: list[dict], meta: dict) -> None:
         "",
     ]
     (out / "README.md").write_text("\n".join(lines))
+
+
+def reading(rows: list[dict]) -> list[str]:
+    """What the table says, computed from it: the goal per version, the tails, the worst h."""
+    variant = {v: [r for r in rows if r["variant"] == v] for v in VARIANTS}
+    met = {v: sum(r["wall_h_below_0_slack_free"] <= GOAL for r in variant[v]) for v in VARIANTS}
+    share = lambda v, key: max(r[key] for r in variant[v])  # noqa: E731
+    worst = {v: min(variant[v], key=lambda r: r["wall_h_worst_slack_free"]) for v in VARIANTS}
+    low = min(r["wall_h_below_0_slack_free"] for r in variant["after"])
+    n = len(variant["after"])
+    return [
+        f"Reading. The goal, h < 0 on at most 2 % of the slack-free RL steps, holds on"
+        f" {met['before']} of {n} tracks before and {met['after']} of {n} after: after, h < 0"
+        f" on {100 * low:.1f} to {100 * share('after', 'wall_h_below_0_slack_free'):.1f} %"
+        f" (before: up to {100 * share('before', 'wall_h_below_0_slack_free'):.1f} %). What"
+        " stays below 0 is h riding at 0, where the raceline meets the wall rows' margin, missed"
+        " by a hair: below -1 µm on at most"
+        f" {100 * share('after', 'wall_h_below_1um_slack_free'):.1f} %, below -1 mm on at most"
+        f" {100 * share('after', 'wall_h_below_1mm_slack_free'):.1f} % of the slack-free steps"
+        f" (before: up to {100 * share('before', 'wall_h_below_1mm_slack_free'):.1f} %), and the"
+        f" worst wall h is {worst['after']['wall_h_worst_slack_free']:.2g} m"
+        f" ({worst['after']['track']}) against"
+        f" {worst['before']['wall_h_worst_slack_free']:.2g} m before"
+        f" ({worst['before']['track']}).",
+    ]
 
 
 def tick(label: str) -> str:
@@ -270,10 +298,17 @@ def main() -> None:
     parser.add_argument("--before", default=BEFORE, help="commit of the 'before' code")
     parser.add_argument("--after", default="HEAD", help="commit of the 'after' code")
     parser.add_argument("--out", default=str(ROOT / "docs" / "results" / "wall_barriers"))
+    parser.add_argument(
+        "--rewrite", action="store_true", help="redraw OUT's table and figure from its JSON"
+    )
     parser.add_argument("--measure", help=argparse.SUPPRESS)  # child: JSON {track: file}
     args = parser.parse_args()
     if args.measure:
         child(json.loads(args.measure), args.steps)
+        return
+    if args.rewrite:
+        record = json.loads((Path(args.out) / "wall_violations.json").read_text())
+        write_outputs(Path(args.out), record["rows"], record["meta"])
         return
     started = time.perf_counter()
     commits = {"before": git("rev-parse", args.before), "after": git("rev-parse", args.after)}
