@@ -92,3 +92,20 @@ def test_a_changed_number_is_reported_as_drift():
     tampered = {**claimed, "mean_return": claimed["mean_return"] + 1e-6}
     changed = check_row(RecordedRow(Path("x"), "probe", cell, tampered), ROOT).changed
     assert set(changed) == {"mean_return"}
+
+
+def test_a_track_file_named_relative_to_the_checkout_is_rerun_from_any_directory(
+    tmp_path, monkeypatch
+):
+    """docs/results/circuits names its track files relative to the checkout: the check finds
+    them wherever it runs."""
+    checkout = tmp_path / "checkout"
+    (checkout / "circuits").mkdir(parents=True)
+    text = (ROOT / "tracks" / "oval.yaml").read_text().replace("name: oval", "name: mine")
+    (checkout / "circuits" / "mine.yaml").write_text(text)
+    over = ["world.track=circuits/mine.yaml", "world.timeout_s=1.0"]
+    cell = Cell("racing_2opp", {"kind": "fixed", "gamma": 0.5}, 1, 0, over)
+    monkeypatch.chdir(checkout)
+    claimed = recorded_metrics(run_cell(cell)[1])
+    monkeypatch.chdir(tmp_path)  # circuits/mine.yaml is not here
+    assert check_row(RecordedRow(Path("x"), "probe", cell, claimed), checkout).changed == {}

@@ -264,6 +264,47 @@ def test_centerline_csv_errors(tmp_path: Path) -> None:
         import_centerline(words)
 
 
+def test_an_import_track_file_imports_its_centerline_when_read(
+    tmp_path: Path, general: Track
+) -> None:
+    """`import:` names a centerline CSV (relative to the track file) and the options of
+    `asrl track import`: reading the file gives the track the import gives."""
+    fast = {"table_spacing_m": 0.1}
+    data = tmp_path / "data"
+    data.mkdir()
+    csv = write_centerline_csv(general, data / "general_centerline.csv")
+    pointer = write_yaml(
+        tmp_path,
+        "asrl_track: 1\nimport:\n  centerline: data/general_centerline.csv\n  scale: 0.5\n"
+        "  reverse: true\n",
+        "half.yaml",
+    )
+    track = load_track_yaml(pointer, **fast)
+    direct = import_centerline(csv, scale=0.5, reverse=True, **fast)
+    assert track.name == "half" and track.length == pytest.approx(direct.length, rel=1e-9)
+    assert track.length == pytest.approx(0.5 * general.length, rel=1e-3)
+    assert hausdorff(track, direct) < 1e-9 and track.is_ccw == direct.is_ccw
+
+
+def test_an_import_track_file_is_checked_with_positions(tmp_path: Path) -> None:
+    cases = {
+        "asrl_track: 1\nwidth_m: {total: 2}\nimport: {centerline: a.csv}\n": (
+            r":2:1: width_m: does not apply to an 'import' track"
+        ),
+        "asrl_track: 1\nimport:\n  centerline: a.csv\n  reverse: 3\n": (
+            r":4:3: import.reverse: must be true or false, got 3"
+        ),
+        "asrl_track: 1\nimport:\n  centerline: a.csv\n  scale: 0\n": (
+            r":4:3: import.scale: must be > 0"
+        ),
+        "asrl_track: 1\nimport: {scale: 0.2}\n": r"import: missing required key 'centerline'",
+        "asrl_track: 1\nimport: {centerline: a.csv}\n": r":2:1: import: .*a\.csv: cannot read",
+    }
+    for i, (text, message) in enumerate(cases.items()):
+        with pytest.raises(TrackError, match=message):
+            load_track_yaml(write_yaml(tmp_path, text, f"case{i}.yaml"))
+
+
 def test_csv_and_yaml_export_round_trip(tmp_path: Path, shipped: dict[str, Track]) -> None:
     track = shipped["hairpins"]
     via_csv = import_centerline(write_centerline_csv(track, tmp_path / "h.csv"))

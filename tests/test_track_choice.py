@@ -126,3 +126,15 @@ def test_an_unusable_track_of_a_choice_blames_its_file_then_its_entry(tmp_path):
     assert result.exit_code == 2
     assert result.output.startswith(f"{bad}: a closed track needs at least 4")
     assert f"world.track.choice[1] at {scenario}:8:9" in result.output
+
+
+def test_a_policy_trained_on_a_track_choice_has_no_numeric_training_range(monkeypatch):
+    """A sweep over world.track of a policy trained on a choice of tracks draws no training
+    range (the choice is of names, not numbers) instead of failing on it."""
+    from asrl_cli.evaluation import sweep
+
+    card = {"card": {"scenario": {"text": "world:\n  track: {choice: [oval, general]}\n"}}}
+    monkeypatch.setattr("asrl_cli.rl.checkpoint.load_policy_file", lambda path: card)
+    assert sweep.training_range(Path("policy.pt"), "world.track") is None
+    card["card"]["scenario"]["text"] = "world:\n  n: {choice: [3, 5]}\n"
+    assert sweep.training_range(Path("policy.pt"), "world.n").points == (3.0, 5.0)

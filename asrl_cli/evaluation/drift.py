@@ -217,6 +217,9 @@ def check_row(row: RecordedRow, root: Path) -> Drift:
             cell = Cell(
                 **{**cell.to_json(), "controller": {"kind": "policy", "path": str(root / path)}}
             )
+    overrides = [_rooted_track(o, root) for o in cell.overrides]
+    if overrides != cell.overrides:
+        cell = Cell(**{**cell.to_json(), "overrides": overrides})
     _, summary = run_cell(cell)
     rerun = recorded_metrics(summary)
     changed = {
@@ -225,6 +228,16 @@ def check_row(row: RecordedRow, root: Path) -> Drift:
         if not _same(v, rerun.get(k, math.nan))
     }
     return Drift(row, changed)
+
+
+def _rooted_track(override: str, root: Path) -> str:
+    """A `world.track=` override naming a track file by a path relative to the checkout (as
+    docs/results/circuits does) made absolute, so the check does not hang on the directory it
+    runs in."""
+    key, _, value = override.partition("=")
+    if key != "world.track" or Path(value).is_absolute() or not (root / value).is_file():
+        return override
+    return f"{key}={root / value}"
 
 
 def check_rows(rows: Iterable[RecordedRow], root: Path) -> list[Drift]:

@@ -185,7 +185,10 @@ def training_range(policy: Path, key: str) -> TrainingRange | None:
             lo, hi = max(lo, float(value["clip"][0])), min(hi, float(value["clip"][1]))
         return TrainingRange(f"training: normal({mean:g}, {std:g}) ± 2σ", lo, hi, points=(mean,))
     if "choice" in value:
-        points = tuple(sorted({float(v) for v in value["choice"]}))
+        numbers = [as_number(str(v)) for v in value["choice"]]
+        if None in numbers:  # a choice of names (world.track: {choice: [...]}): no axis range
+            return None
+        points = tuple(sorted(set(numbers)))
         return TrainingRange(f"training: choice {list(points)}", points=points)
     return None
 

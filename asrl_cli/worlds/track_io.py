@@ -23,6 +23,11 @@ YAML format (``asrl_track: 1``), all lengths in metres, angles in degrees::
     # computes the minimum-curvature raceline); without speeds it is timed by the velocity
     # profile
     raceline: [[x, y], ...]  or  [[x, y, v_mps], ...]  or  path/to/raceline.csv
+    # --- ... or import: a centerline CSV imported each time the file is read (the options of
+    # `asrl track import`; paths relative to this file), so a track file can name third-party
+    # data without containing it
+    import: {centerline: path/to/centerline.csv, scale: 0.2, units: m, reverse: false,
+             smooth_m: auto, tolerance_m: 0.2, narrow: true, raceline: path/to/raceline.csv}
 
 The segment chain must turn by +-360 deg in total. Its closure error is distributed smoothly:
 the heading error by scaling all curvatures (straights stay straight), then the position gap by
@@ -82,6 +87,17 @@ _TOP_KEYS = {
     "segments",
     "points",
     "closure",
+    "raceline",
+    "import",
+}
+_IMPORT_KEYS = {
+    "centerline",
+    "scale",
+    "units",
+    "reverse",
+    "smooth_m",
+    "tolerance_m",
+    "narrow",
     "raceline",
 }
 
@@ -436,11 +452,13 @@ def track_from_spec(
         if not isinstance(name_node.value, str) or not name_node.value:
             raise name_node.error("must be a non-empty string")
         name = name_node.value
+    if root.get("import") is not None:
+        return _imported(root, name, source, **track_kwargs)
     width_node = root.get("width_m")
     default_w = _widths(width_node) if width_node is not None else None
     has_seg, has_pts = root.get("segments") is not None, root.get("points") is not None
     if has_seg == has_pts:
-        raise root.error("give exactly one of 'segments' or 'points'")
+        raise root.error("give exactly one of 'segments', 'points' or 'import'")
     kwargs: dict[str, Any] = {"name": name, "source": source, **track_kwargs}
     raceline_node = root.get("raceline")
     if raceline_node is not None:
@@ -486,6 +504,47 @@ def track_from_spec(
         log.info("%s: closure error %.4f m distributed", source, report["gap_m"])
     kwargs["meta"] = {"closure": report}
     return _build(xy, w[0], w[1], **kwargs)
+
+
+def _imported(root: _Node, name: str, source: str, **track_kwargs: Any) -> Track:
+    """``import:``: the centerline CSV it names, imported as `asrl track import` would."""
+    for key in _TOP_KEYS - {"asrl_track", "name", "description", "import"}:
+        if root.get(key) is not None:
+            raise root.require(key).error("does not apply to an 'import' track")
+    node = root.require("import").mapping(_IMPORT_KEYS, {"centerline"})
+    base = Path(source).parent
+
+    def path(key: str) -> Path | None:
+        entry = node.get(key)
+        if entry is None:
+            return None
+        if not isinstance(entry.value, str) or not entry.value:
+            raise entry.error("must be a file path")
+        given = Path(entry.value)
+        return given if given.is_absolute() else base / given
+
+    def flag(key: str, default: bool) -> bool:
+        entry = node.get(key)
+        if entry is not None and not isinstance(entry.value, bool):
+            raise entry.error(f"must be true or false, got {entry.value!r}")
+        return default if entry is None else entry.value
+
+    options: dict[str, Any] = {"reverse": flag("reverse", False), "narrow": flag("narrow", True)}
+    if node.get("scale") is not None:
+        options["scale"] = node.require("scale").number(positive=True)
+    if node.get("units") is not None:
+        options["units"] = node.require("units").choice(sorted(UNITS_M))
+    smooth = node.get("smooth_m")
+    if smooth is not None and smooth.value != "auto":
+        options["noise_m"] = smooth.number()
+    if node.get("tolerance_m") is not None:
+        options["tolerance_m"] = node.require("tolerance_m").number(positive=True)
+    try:
+        return import_centerline(
+            path("centerline"), name=name, raceline=path("raceline"), **options, **track_kwargs
+        )
+    except TrackError as exc:
+        raise node.error(str(exc)) from None
 
 
 def _build(xy: FloatArray, wl: FloatArray, wr: FloatArray, source: str, **kwargs: Any) -> Track:
