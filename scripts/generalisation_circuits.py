@@ -157,7 +157,8 @@ def summary_markdown(rows: list[dict], names: dict[str, str], meta: dict) -> str
 
 
 def figure(rows: list[dict], names: dict[str, str], path: Path) -> None:
-    """Per circuit, a stacked bar of the outcomes per controller; the mean rank below."""
+    """Per circuit, a stacked bar of the outcomes per controller with the paper's win rate as
+    a marker; the mean rank below."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -189,6 +190,8 @@ def figure(rows: list[dict], names: dict[str, str], path: Path) -> None:
                 label=label if j == 0 else None,
             )
             bottom += np.nan_to_num(share)
+        win = [float(mine[v]["win_rate"]) if v in mine else np.nan for v in names]
+        ax.plot(offset, win, "D", color="black", ms=4, label="win (paper)" if j == 0 else None)
         rank = [float(mine[v]["mean_rank"]) if v in mine else np.nan for v in names]
         ax_rank.bar(offset, rank, width * 0.95, color="0.55", hatch=hatches[j % len(hatches)])
     handles, _ = ax.get_legend_handles_labels()
@@ -200,7 +203,7 @@ def figure(rows: list[dict], names: dict[str, str], path: Path) -> None:
     ax.set_ylim(0, 1.0)
     ax.legend(handles=handles, fontsize=8, ncol=4, loc="upper center", bbox_to_anchor=(0.5, 1.2))
     ax_rank.set_ylabel("mean rank (of 3)")
-    ax_rank.set_ylim(1, 3)
+    ax_rank.set_ylim(0, 3)
     ax_rank.set_xticks(x, [tick(label) for label in names.values()], rotation=45, ha="right")
     for a in (ax, ax_rank):
         a.grid(axis="y", alpha=0.3)
