@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The paper's experiments with the shipped policies: ablation grids (both domains), the
-# generalisation sweeps (racing), the learning curves, and one report of all of it.
+# The paper's experiments with the shipped policies: ablation grids (both domains; racing also
+# on the paper's General1), the generalisation sweeps (racing), the learning curves, and one
+# report of all of it.
 #
 #   bash scripts/reproduce_paper.sh            # writes runs/paper/* and report/
 #
@@ -23,6 +24,18 @@ WORKERS="${WORKERS:-2}"
     --vary agents.opponents.behaviour.speed_scale=0.5,0.6,0.7 --episodes 100 \
     --policy policies/racing_2opp_lattice.pt --workers "$WORKERS" --out "$OUT/grid_race"
 
+# The same racing ablation on the paper's own track, General1 (issue 11), imported at run time
+# from the authors' files beside the repository (the data stays out of it; TRACKS points
+# elsewhere), with their raceline.
+TRACKS="${TRACKS:-../shared/tracks}"
+mkdir -p "$OUT/tracks"
+"$ASRL" track import "$TRACKS/asrl_paper/General1/General1_centerline.csv" \
+    --raceline "$TRACKS/asrl_paper/General1/General1_raceline.csv" --out "$OUT/tracks/General1.yaml"
+"$ASRL" grid racing_2opp_lattice --gammas 10 \
+    --vary agents.opponents.behaviour.speed_scale=0.5,0.6,0.7 --episodes 100 \
+    --set world.track="$OUT/tracks/General1.yaml" \
+    --policy policies/racing_2opp_lattice.pt --workers "$WORKERS" --out "$OUT/grid_race_general1"
+
 # Generalisation of the end-to-end racing policy (trained with 2 pure-pursuit opponents):
 # opponent count 1..10 in 60 s races from the back of the grid (paper figure: mean rank).
 "$ASRL" sweep --policy policies/racing_2opp.pt --scenario racing_nopp \
@@ -36,5 +49,6 @@ for scenario in racing_2opp unseen_ftg unseen_lattice; do
         --episodes 30 --workers "$WORKERS" --out "$OUT/gen_speed_$scenario"
 done
 
-"$ASRL" report "$OUT"/grid_nav "$OUT"/grid_race "$OUT"/gen_count "$OUT"/gen_speed_* \
+"$ASRL" report "$OUT"/grid_nav "$OUT"/grid_race "$OUT"/grid_race_general1 "$OUT"/gen_count \
+    "$OUT"/gen_speed_* \
     ${RUNS:-} --out report/

@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from asrl_cli.cli import app
@@ -63,3 +64,66 @@ def test_docs_replaces_an_existing_reference(tmp_path):
     result = CliRunner().invoke(app, ["docs", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert out.read_text() == generate()
+
+
+# --------------------------------------------------------------- the tutorial's real circuits
+
+ROOT = DOCS.parent
+SHARED = ROOT.parent / "shared"
+
+
+def _racing_section() -> str:
+    text = (DOCS / "tutorial.md").read_text()
+    return text[text.index("## 6. Racing on a real circuit") :]
+
+
+def _yaml_block(section: str, first_line: str) -> str:
+    blocks = re.findall(r"```yaml\n(.*?)```", section, re.S)
+    (block,) = [b for b in blocks if b.startswith(first_line)]
+    return block
+
+
+def test_racing_tutorial_imports_races_and_draws_its_tracks(tmp_path, monkeypatch):
+    """Section 6 as written: its import commands on the shared circuits, `track show`, the
+    scenario on the imported track, the per-episode choice, its quoted error and the
+    `import:` track file."""
+    assert SHARED.is_dir(), f"{SHARED} is missing: CI checks out the track data beside the repo"
+    section = _racing_section()
+    monkeypatch.chdir(ROOT)  # the commands name ../shared/tracks from the repository root
+    imports = re.findall(r"^asrl (track import \S+ .*--out )tracks/(\S+)$", section, re.M)
+    assert len(imports) == 3
+    for head, name in imports:
+        args = [*head.split(), str(tmp_path / "tracks" / name)]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+    (show,) = re.findall(r"^asrl track show tracks/(\S+) --out \S+$", section, re.M)
+    png = tmp_path / "austin.png"
+    result = runner.invoke(
+        app, ["track", "show", str(tmp_path / "tracks" / show), "--out", str(png)]
+    )
+    assert result.exit_code == 0 and png.stat().st_size > 10_000, result.output
+    base = str(ROOT / "scenarios" / "racing_2opp.yaml")
+    for name in ("racing_austin.yaml", "racing_mix.yaml"):
+        text = _yaml_block(section, f"# {name}").replace("scenarios/racing_2opp.yaml", base)
+        (tmp_path / name).write_text(text)
+        assert runner.invoke(app, ["validate", str(tmp_path / name)]).exit_code == 0
+        out = tmp_path / "runs" / name
+        short = ["--episodes", "2", "--set", "world.timeout_s=1.0", "--out", str(out)]
+        result = runner.invoke(
+            app, ["eval", "--scenario", str(tmp_path / name), "--gamma", "0.5", *short]
+        )
+        assert result.exit_code == 0, result.output
+        assert json.loads((out / "summary.json").read_text())["episodes"] == 2
+    mix = tmp_path / "racing_mix.yaml"
+    mix.write_text(mix.read_text().replace("tracks/General1.yaml", "tracks/Genral1.yaml"))
+    result = runner.invoke(app, ["validate", str(mix)])
+    assert result.exit_code == 2
+    quoted = re.search(r"racing_mix\.yaml(:\d+:\d+: [^`]*)`", section).group(1)
+    assert f"{mix}{quoted}" in result.output, result.output
+    pointer = tmp_path / "tracks" / "yas_import.yaml"
+    block = _yaml_block(section, "# tracks/yas_import.yaml")
+    pointer.write_text(block.replace("../../shared/", f"{SHARED}/"))
+    from asrl_cli.worlds.track import Track
+
+    imported = Track.from_file(tmp_path / "tracks" / "yas.yaml")
+    assert Track.from_file(pointer).length == pytest.approx(imported.length, rel=1e-3)
