@@ -465,7 +465,7 @@ def test_yaml_errors_name_file_key_and_line(tmp_path: Path) -> None:
             load_track_yaml(write_yaml(tmp_path, broken, "x.yaml"))
     with pytest.raises(TrackError, match="missing required key 'asrl_track'"):
         load_track_yaml(write_yaml(tmp_path, "name: x\n", "v.yaml"))
-    with pytest.raises(TrackError, match="exactly one of 'segments' or 'points'"):
+    with pytest.raises(TrackError, match="exactly one of 'segments', 'points' or 'import'"):
         load_track_yaml(write_yaml(tmp_path, "asrl_track: 1\n", "e.yaml"))
     with pytest.raises(TrackError, match=r"bad\.yaml:\d+:\d+: invalid YAML"):
         load_track_yaml(write_yaml(tmp_path, "asrl_track: [1\n", "bad.yaml"))
