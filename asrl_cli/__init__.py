@@ -20,3 +20,12 @@ def make(scenario: str, render_mode: str | None = None, **overrides):
     from asrl_cli.envs.factory import make_env
 
     return make_env(scenario, [f"{k}={v}" for k, v in overrides.items()], render_mode=render_mode)
+
+
+def _register() -> None:
+    from asrl_cli.envs.registration import register_shipped
+
+    register_shipped()
+
+
+_register()

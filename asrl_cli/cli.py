@@ -18,6 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from asrl_cli import outputs
+from asrl_cli.envs.contract import summary_metrics_of
 from asrl_cli.evaluation.backends import Backend, RayUnavailable
 from asrl_cli.evaluation.controllers import setup_controller
 from asrl_cli.scenario.errors import ScenarioError
@@ -263,11 +264,11 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
     console.print(t)
     for name, text in model.ode_text.items():
         console.print(f"  d{name}/dt = {text}", markup=False)
-    env = env_from_compiled(compiled)
+    described = env_from_compiled(compiled).describe()
     bt = Table(title="barriers")
     for col in ("name", "group", "per", "QP rows", "casadi nodes", "h(f(x, u)) affine in u"):
         bt.add_column(col)
-    for b, rows in zip(compiled.ego_plan.barriers, env.rows_per_barrier, strict=True):
+    for b, rows in zip(compiled.ego_plan.barriers, described.rows_per_barrier, strict=True):
         affine = "yes: rows are exact" if b.affine_in_u else "no: linearised (see sqp_iterations)"
         nodes = str(b.value_fn.n_nodes())
         per = "neighbour" if b.pairwise else ("obstacle" if b.per_obstacle else "ego")
@@ -281,18 +282,18 @@ def compile_cmd(scenario: str, set_: SetOption = None) -> None:
         console.print(f"  {b.name}: h = {b.h_text}   [{params}]{order}", markup=False)
         for name, text in b.where_text.items():
             console.print(f"      {name} = {text}", markup=False)
-    f = env.filter
     ck = compiled.spec.safety.class_k
     for group, form in compiled.forms.items():
         console.print(f"  class-K of group {group}: alpha(h) = {form.text}", markup=False)
+    qp = described.qp_variables
     console.print(
-        f"safety QP: {f.nu + f.n_gvars + f.nr} variables (u {f.nu}, gamma {f.n_gvars}, "
-        f"slack {f.nr}), {f.n_con} constraint rows; gamma {ck.gamma}"
+        f"safety QP: {sum(qp.values())} variables (u {qp['u']}, gamma {qp['gamma']}, "
+        f"slack {qp['slack']}), {described.qp_constraints} constraint rows; gamma {ck.gamma}"
         f"{'' if ck.value is None else f' = {ck.value}'}, range {list(ck.range)}; "
         f"infeasible -> {compiled.spec.safety.infeasible.policy}"
     )
     console.print(
-        f"env: observation {env.observation_space.shape[0]}, action heads {env.action_heads}"
+        f"env: observation {described.observation_size}, action heads {described.action_heads}"
     )
 
 
@@ -455,7 +456,7 @@ def _evaluate(
         seed=seed,
         scenario_sha256=compiled.loaded.sha256,
         controller=label,
-        domain_metrics=getattr(env.unwrapped, "summary_metrics", None),
+        domain_metrics=summary_metrics_of(env),
     )
     _print_summary(summary, title=f"{compiled.name}: {label}")
     if target is None:

@@ -25,7 +25,7 @@ from asrl_cli.behaviours.pure_pursuit import PurePursuit
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, car_collisions
 from asrl_cli.worlds.lidar import Lidar
 from asrl_cli.worlds.raceline import min_curvature_raceline
-from asrl_cli.worlds.track import Track
+from asrl_cli.worlds.track_files import read_track
 
 TRACKS = Path(__file__).resolve().parents[1] / "tracks"
 
@@ -50,7 +50,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = parser.parse_args()
 
-    track = Track.from_file(TRACKS / f"{args.track}.yaml")
+    track = read_track(TRACKS / f"{args.track}.yaml")
     rl = min_curvature_raceline(track, 0.35)
     segments = TrackSegments(track)
     lidar = Lidar(track, segments=segments)

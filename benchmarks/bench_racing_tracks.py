@@ -23,7 +23,7 @@ import numpy as np
 from asrl_cli.evaluation.bench import bench_scenario
 from asrl_cli.worlds.circuits import find_circuits
 from asrl_cli.worlds.raceline import min_curvature_raceline
-from asrl_cli.worlds.track import Track
+from asrl_cli.worlds.track_files import read_track
 from asrl_cli.worlds.track_io import import_centerline, save_track_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ def tracks(folder: Path) -> dict[str, Path]:
 def measure(path: Path, steps: int) -> dict[str, float | str]:
     """The figures of one track file."""
     t0 = time.perf_counter()
-    track = Track.from_file(path)
+    track = read_track(path)
     load_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     line = min_curvature_raceline(track, 0.35 * track.size_factor)

@@ -14,6 +14,7 @@ from asrl_cli.cli import app
 from asrl_cli.worlds.centerline_fit import FOLD_LIMIT, FitFailure, fit_centerline
 from asrl_cli.worlds.raceline import given_raceline
 from asrl_cli.worlds.track import Track, TrackError
+from asrl_cli.worlds.track_files import read_track
 from asrl_cli.worlds.track_io import import_centerline, load_track_yaml, save_track_yaml
 
 TRACKS_DIR = Path(__file__).resolve().parents[1] / "tracks"
@@ -75,7 +76,7 @@ def test_noisy_oval_curvature_within_5_percent(seed: int) -> None:
 @pytest.mark.parametrize("spacing", [0.1, 0.25])
 def test_noise_free_tracks_are_unchanged(tmp_path: Path, name: str, spacing: float) -> None:
     """Points sampled from an analytic track import as that track, to well under 1 mm."""
-    source = Track.from_file(TRACKS_DIR / f"{name}.yaml")
+    source = read_track(TRACKS_DIR / f"{name}.yaml")
     n = int(round(source.length / spacing))
     s = np.arange(n) * (source.length / n)
     wl, wr = source.widths(s)

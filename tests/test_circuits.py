@@ -20,6 +20,7 @@ from asrl_cli.worlds.circuits import Circuit, find_circuits
 from asrl_cli.worlds.raceline import bending_energy, min_curvature_raceline
 from asrl_cli.worlds.track import Track
 from asrl_cli.worlds.track_commands import show_track
+from asrl_cli.worlds.track_files import read_track
 from asrl_cli.worlds.track_io import import_centerline, save_track_yaml
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "tracks"
@@ -58,16 +59,16 @@ def test_circuit_imports_within_its_tolerance(label: str, folder: str) -> None:
     fit, plain, given = imported(label, folder)
     report = fit.meta["fit"]
     assert report["max_deviation_m"] <= report["tolerance_m"] + 1e-9
-    track = Track.from_file(plain)
+    track = read_track(plain)
     assert track.length == pytest.approx(fit.length, rel=1e-4)  # the file keeps the fit
     assert track.raceline is None
-    with_raceline = Track.from_file(given)
+    with_raceline = read_track(given)
     assert (with_raceline.raceline is not None) == (CIRCUITS[label].raceline is not None)
 
 
 @pytest.mark.parametrize("label", sorted(CIRCUITS))
 def test_circuit_raceline_bends_less_and_keeps_its_margin(label: str, folder: str) -> None:
-    track = Track.from_file(imported(label, folder)[1])
+    track = read_track(imported(label, folder)[1])
     margin = MARGIN_M * track.size_factor
     line = min_curvature_raceline(track, margin)
     assert line.info["status"] == "solved"
@@ -101,7 +102,7 @@ def test_circuit_races_two_episodes(label: str, folder: str) -> None:
         seed=0,
         scenario_sha256="",
         controller="S-CBF",
-        domain_metrics=env.unwrapped.summary_metrics,
+        domain_metrics=env.unwrapped.metrics.summary,
     )
     assert sum(summary[f"{o}_rate"] for o in OUTCOMES) == pytest.approx(1.0)
 

@@ -10,7 +10,7 @@ import pytest
 from asrl_cli.behaviours.compiled_control import pursuit_command
 from asrl_cli.behaviours.local_plan import FrenetLocalPlanner
 from asrl_cli.behaviours.vehicle_control import steer_towards, to_model_input
-from asrl_cli.worlds.track import Track
+from asrl_cli.worlds.track_files import read_track
 
 TRACKS_DIR = Path(__file__).resolve().parents[1] / "tracks"
 
@@ -31,7 +31,7 @@ def test_pursuit_command_equals_numpy_laws():
 def test_spline_tracker_equals_numpy_pure_pursuit_on_the_plan(name):
     """Poses on and off the plan (the car drifts from it between replans, or starts far from
     it): same target on the same segment, so the same (a, beta)."""
-    track = Track.from_file(TRACKS_DIR / f"{name}.yaml")
+    track = read_track(TRACKS_DIR / f"{name}.yaml")
     planner = FrenetLocalPlanner(track)
     rng = np.random.default_rng(1)
     n = 300
@@ -56,7 +56,7 @@ def test_lattice_model_input_equals_act_then_model_input():
     from asrl_cli.behaviours.lattice import LatticePlanner
     from asrl_cli.worlds.raceline import min_curvature_raceline
 
-    track = Track.from_file(TRACKS_DIR / "general.yaml")
+    track = read_track(TRACKS_DIR / "general.yaml")
     raceline = min_curvature_raceline(track, 0.35)
     rng = np.random.default_rng(4)
     for _ in range(20):

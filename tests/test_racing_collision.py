@@ -22,6 +22,7 @@ from asrl_cli.worlds.collision import (
 )
 from asrl_cli.worlds.lidar import Lidar
 from asrl_cli.worlds.track import Track
+from asrl_cli.worlds.track_files import read_track
 
 TRACKS_DIR = Path(__file__).resolve().parents[1] / "tracks"
 SHIPPED = sorted(p.stem for p in TRACKS_DIR.glob("*.yaml"))
@@ -29,7 +30,7 @@ SHIPPED = sorted(p.stem for p in TRACKS_DIR.glob("*.yaml"))
 
 @cache
 def track(name: str) -> Track:
-    return Track.from_file(TRACKS_DIR / f"{name}.yaml")
+    return read_track(TRACKS_DIR / f"{name}.yaml")
 
 
 def polygon(x: float, y: float, psi: float, length: float, width: float) -> shapely.Polygon:

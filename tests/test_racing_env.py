@@ -295,7 +295,7 @@ def test_racing_outcomes_are_exclusive_and_sum_to_one(expected):
         seed=0,
         scenario_sha256="",
         controller="S-CBF",
-        domain_metrics=inner.summary_metrics,
+        domain_metrics=inner.metrics.summary,
     )
     assert sum(summary[f"{o}_rate"] for o in OUTCOMES) == pytest.approx(1.0)
     assert summary["crashed_rate"] == summary["crashed_car_rate"] + summary["crashed_wall_rate"]

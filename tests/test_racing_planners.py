@@ -35,6 +35,7 @@ from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, car_col
 from asrl_cli.worlds.lidar import Lidar
 from asrl_cli.worlds.raceline import Raceline, min_curvature_raceline
 from asrl_cli.worlds.track import Track
+from asrl_cli.worlds.track_files import read_track
 
 TRACKS_DIR = Path(__file__).resolve().parents[1] / "tracks"
 SHIPPED = sorted(p.stem for p in TRACKS_DIR.glob("*.yaml"))
@@ -51,7 +52,7 @@ def bicycle() -> CompiledModel:
 
 @cache
 def track(name: str) -> Track:
-    return Track.from_file(TRACKS_DIR / f"{name}.yaml")
+    return read_track(TRACKS_DIR / f"{name}.yaml")
 
 
 @cache

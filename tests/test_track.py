@@ -14,6 +14,7 @@ from asrl_cli.worlds.raceline import (
     velocity_profile,
 )
 from asrl_cli.worlds.track import Track, TrackError
+from asrl_cli.worlds.track_files import read_track
 from asrl_cli.worlds.track_io import (
     import_centerline,
     import_raceline,
@@ -65,7 +66,7 @@ def stadium_spec(straight: float, radius: float, w: float) -> dict:
 
 @pytest.fixture(scope="module")
 def shipped() -> dict[str, Track]:
-    return {name: Track.from_file(TRACKS_DIR / f"{name}.yaml") for name in SHIPPED}
+    return {name: read_track(TRACKS_DIR / f"{name}.yaml") for name in SHIPPED}
 
 
 @pytest.fixture(scope="module")
@@ -272,7 +273,7 @@ def test_csv_and_yaml_export_round_trip(tmp_path: Path, shipped: dict[str, Track
     assert via_yaml.name == "hairpins"
     assert hausdorff(via_yaml, track) < 1e-3
     assert via_yaml.length == pytest.approx(track.length, rel=1e-5)
-    assert Track.from_file(tmp_path / "h.csv").length == pytest.approx(via_csv.length)
+    assert read_track(tmp_path / "h.csv").length == pytest.approx(via_csv.length)
 
 
 def test_raceline_csv_heading_conventions(tmp_path: Path, shipped: dict[str, Track]) -> None:

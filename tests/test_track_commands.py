@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asrl_cli.worlds.track import Track, TrackError
+from asrl_cli.worlds.track import TrackError
 from asrl_cli.worlds.track_commands import (
     compute_raceline,
     import_track,
@@ -15,6 +15,7 @@ from asrl_cli.worlds.track_commands import (
     show_track,
     summarize_track,
 )
+from asrl_cli.worlds.track_files import read_track
 from asrl_cli.worlds.track_io import import_raceline
 
 TRACKS_DIR = Path(__file__).resolve().parents[1] / "tracks"
@@ -65,7 +66,7 @@ def test_import_track_round_trip(tmp_path: Path) -> None:
     assert summary["width_max_m"] == pytest.approx(2.0)
     assert summary["min_radius_m"] == pytest.approx(10.0, rel=1e-2)
     assert summary["direction"] == "ccw"
-    again = Track.from_file(summary["yaml"])
+    again = read_track(summary["yaml"])
     assert again.length == pytest.approx(summary["length_m"], rel=1e-3)
     assert summarize_track(again)["width_min_m"] == pytest.approx(2.0, rel=1e-3)
 

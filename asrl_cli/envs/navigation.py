@@ -15,6 +15,7 @@ import numpy as np
 
 from asrl_cli.behaviours.constrained_mpc import ConstrainedMpc
 from asrl_cli.behaviours.mpc import build_lq_mpc
+from asrl_cli.envs.contract import EnvDescription, MetricSpec, StepInfo
 from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import CompiledScenario, sample
 from asrl_cli.model.native import NativeFunction
@@ -56,6 +57,11 @@ class NavigationEnv(gym.Env):
     """Ego robot among others on a plane; action = [waypoint offset (e2e)] + [gamma per group]."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metrics = MetricSpec(
+        summary={}, headline=("success_rate", "collision_rate", "mean_length_steps")
+    )
+    info_type = StepInfo
+    episodes = 1
 
     def __init__(self, compiled: CompiledScenario, render_mode: str | None = None):
         self.compiled = compiled
@@ -356,7 +362,21 @@ class NavigationEnv(gym.Env):
 
     @property
     def n_agents(self) -> int:
-        return self.ep.n
+        return 0 if self.ep is None else self.ep.n
+
+    def describe(self) -> EnvDescription:
+        f, world = self.filter, self.world
+        return EnvDescription(
+            observation_size=int(self.observation_space.shape[0]),
+            action_heads=dict(self.action_heads),
+            rows_per_barrier=list(self.rows_per_barrier),
+            qp_variables={"u": f.nu, "gamma": f.n_gvars, "slack": f.nr},
+            qp_constraints=f.n_con,
+            gamma_groups=[str(g) for g in self.compiled.gamma_groups],
+            step_seconds=float(world.dt_s) * world.frame_skip,
+            decisions_per_step=world.frame_skip,
+            horizon_steps=math.ceil(world.timeout_steps / world.frame_skip),
+        )
 
     def builtin_action(self) -> np.ndarray:
         """End-to-end action of the built-in controller: the waypoint towards the goal (zero
@@ -374,7 +394,7 @@ class NavigationEnv(gym.Env):
 
     @property
     def elapsed_s(self) -> float:
-        return self.ep.steps * self.world.dt_s
+        return 0.0 if self.ep is None else self.ep.steps * self.world.dt_s
 
     def _gamma(self, head: np.ndarray) -> np.ndarray:
         return gammas(self.class_k, len(self.compiled.gamma_groups), head)

@@ -13,7 +13,9 @@ the footprints, car-wall by the exact distance of the footprint to the boundarie
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NotRequired
 
 import gymnasium as gym
 import numpy as np
@@ -24,14 +26,15 @@ from asrl_cli.behaviours.lattice import LatticePlanner
 from asrl_cli.behaviours.local_plan import FrenetLocalPlanner
 from asrl_cli.behaviours.pure_pursuit import PurePursuit
 from asrl_cli.behaviours.vehicle_control import to_model_input
+from asrl_cli.envs.contract import EnvDescription, MetricSpec, StepInfo
 from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import sample
-from asrl_cli.model.compile_racing import TRACK_CONTEXT, CompiledRacing
 from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, rectangles_overlap
 from asrl_cli.worlds.lidar import Lidar
+from asrl_cli.worlds.racing_scenario import TRACK_CONTEXT, CompiledRacing
 
 # How a race ends for the ego, exactly one per episode: it crossed the line first; the race
 # ended (someone crossed the line) with the ego not first; it touched a car (checked first:
@@ -41,6 +44,17 @@ PREVIEW_M = np.arange(1.0, 11.0)  # track preview points ahead of the ego, m (pa
 CONTEXT_COLUMN = {name: i for i, name in enumerate(TRACK_CONTEXT)}
 OPP_FEATURES = 6  # present, ds, dey, dv, sin dpsi, cos dpsi
 EGO_FEATURES = 6 + 2 * PREVIEW_M.size  # v, ey, sin/cos epsi, widths; curvature and raceline ahead
+
+
+class RacingStepInfo(StepInfo):
+    """A racing step's info: the shared keys, how the ego's race stands, and at the end of an
+    episode its `episode_metrics` (the keys of `RacingEnv.metrics.summary`)."""
+
+    wall_collision: bool
+    opponent_collision: bool
+    outcome: str | None  # one of OUTCOMES once the episode is over, else None
+    rank: int
+    episode_metrics: NotRequired[dict[str, float]]
 
 
 @dataclass
@@ -68,17 +82,23 @@ class RacingEnv(gym.Env):
     """Ego car among opponents on a track; action = [local plan (e2e)] + [gamma per group]."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    summary_metrics = {  # info["episode_metrics"] key -> summary.json key (docs/experiments.md)
-        "rank": "mean_rank",
-        "win": "win_rate",
-        **{outcome: f"{outcome}_rate" for outcome in OUTCOMES},
-        "crashed": "crashed_rate",
-        "wall_collision": "wall_collision_rate",
-        "opponent_collision": "opponent_collision_rate",
-        "lap_completed": "lap_completion_rate",
-        "lap_time_s": "mean_lap_time_s",
-        "overtakes": "overtakes_per_episode",
-    }
+    metrics = MetricSpec(
+        summary={  # info["episode_metrics"] key -> summary.json key (docs/experiments.md)
+            "rank": "mean_rank",
+            "win": "win_rate",
+            **{outcome: f"{outcome}_rate" for outcome in OUTCOMES},
+            "crashed": "crashed_rate",
+            "wall_collision": "wall_collision_rate",
+            "opponent_collision": "opponent_collision_rate",
+            "lap_completed": "lap_completion_rate",
+            "lap_time_s": "mean_lap_time_s",
+            "overtakes": "overtakes_per_episode",
+        },
+        headline=("win_rate", "collision_rate", "mean_length_steps"),
+        ranked="mean_rank",
+    )
+    info_type = RacingStepInfo
+    episodes = 1
 
     def __init__(self, compiled: CompiledRacing, render_mode: str | None = None):
         self.compiled = compiled
@@ -382,7 +402,21 @@ class RacingEnv(gym.Env):
 
     @property
     def n_agents(self) -> int:
-        return self.race.n
+        return 0 if self.race is None else self.race.n
+
+    def describe(self) -> EnvDescription:
+        f = self.filter
+        return EnvDescription(
+            observation_size=int(self.observation_space.shape[0]),
+            action_heads=dict(self.action_heads),
+            rows_per_barrier=list(self.rows_per_barrier),
+            qp_variables={"u": f.nu, "gamma": f.n_gvars, "slack": f.nr},
+            qp_constraints=f.n_con,
+            gamma_groups=[str(g) for g in self.compiled.gamma_groups],
+            step_seconds=float(self.world.rl_step_s),
+            decisions_per_step=self.control_per_rl,
+            horizon_steps=math.ceil(self.world.timeout_s / self.world.rl_step_s),
+        )
 
     def builtin_action(self) -> np.ndarray:
         """End-to-end action of the built-in controller: aim at the raceline, at 0.9 of its
@@ -399,7 +433,7 @@ class RacingEnv(gym.Env):
 
     @property
     def elapsed_s(self) -> float:
-        return self.race.steps * self.world.control_period_s
+        return 0.0 if self.race is None else self.race.steps * self.world.control_period_s
 
     def _gamma(self, head: np.ndarray) -> np.ndarray:
         return gammas(self.class_k, len(self.compiled.gamma_groups), head)

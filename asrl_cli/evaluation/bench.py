@@ -7,17 +7,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from asrl_cli.envs.domains import domain_of
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.runner import BuiltinController
 from asrl_cli.scenario.loader import OptionOverride
-
-
-def decisions_per_rl_step(env) -> int:
-    """Env (navigation: simulation; racing: control) steps per RL step."""
-    world = env.unwrapped.world
-    if world.kind == "racing":
-        return round(world.rl_step_s / world.control_period_s)
-    return world.frame_skip
 
 
 def bench_scenario(
@@ -41,27 +34,20 @@ def bench_scenario(
         OptionOverride(f"safety.class_k.value={gamma}", f"--gamma {gamma}"),
     ]
     base = compile_file(scenario, over)
-    racing = base.spec.world.kind == "racing"
-    capacity = base.max_opponents + 1 if racing else base.max_agents
+    knobs = domain_of(base.spec.world.kind).bench
     rows = []
     for n in counts:
-        if n <= capacity:
+        if n <= knobs.capacity(base):
             compiled = base
-        elif racing:
-            widen = [OptionOverride(f"agents.opponents.max_count={n - 1}", f"--agents {n}")]
-            compiled = compile_file(scenario, [*over, *widen])
         else:
-            widen = [
-                OptionOverride(f"world.n_agents={n}", f"--agents {n}"),
-                OptionOverride(f"world.max_agents={n}", f"--agents {n}"),
-            ]
+            widen = [OptionOverride(o, f"--agents {n}") for o in knobs.widen(n)]
             compiled = compile_file(scenario, [*over, *widen])
         env = env_from_compiled(compiled)
         controller = BuiltinController(env)
         rl_times, sim_steps, negative, decisions = [], 0, 0, 0
         env.qp_log.clear()
         seed = 0
-        options = {"n_opponents": n - 1} if racing else {"n_agents": n}
+        options = knobs.reset_options(n)
         obs, _ = env.reset(seed=seed, options=options)
         for _ in range(3):  # warm-up: first calls build cached maps
             obs, *_ = env.step(controller.act(obs))
@@ -87,7 +73,7 @@ def bench_scenario(
                 "rl_step_ms_median": float(np.median(rl)),
                 "rl_step_ms_p95": float(np.percentile(rl, 95)),
                 # navigation: one simulation step; racing: one control step (2 simulation steps)
-                "env_step_ms_median": float(np.median(rl) / decisions_per_rl_step(env)),
+                "env_step_ms_median": float(np.median(rl) / env.describe().decisions_per_step),
                 "env_step_ms_mean": float(per_sim),
                 "qp_solve_us_median": float(np.median(qp)),
                 "qp_solve_us_p95": float(np.percentile(qp, 95)),
@@ -96,7 +82,7 @@ def bench_scenario(
                 "rl_steps_per_s": float(1e3 / rl.mean()),
                 "h_negative_rate": negative / decisions,
                 "rl_steps": decisions,
-                "capacity_agents": compiled.max_opponents + 1 if racing else compiled.max_agents,
+                "capacity_agents": knobs.capacity(compiled),
             }
         )
     return rows

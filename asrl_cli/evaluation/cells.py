@@ -44,6 +44,7 @@ from typing import Any
 from rich.progress import Progress
 
 from asrl_cli.child_process import die_with_parent, stop_pool
+from asrl_cli.envs.contract import summary_metrics_of
 from asrl_cli.evaluation.backends import Backend
 from asrl_cli.evaluation.controllers import nominal_override
 from asrl_cli.evaluation.runner import (
@@ -220,7 +221,7 @@ def run_cell(
         records = run_episodes(
             env, controller, episode_seeds(cell.seed, cell.episodes), on_episode=on_episode
         )
-        domain_metrics = getattr(env.unwrapped, "summary_metrics", None)
+        domain_metrics = summary_metrics_of(env)
     summary = summarize(
         records,
         seed=cell.seed,

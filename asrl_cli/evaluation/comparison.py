@@ -24,6 +24,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from asrl_cli.envs.domains import DOMAINS  # noqa: E402
+
 WINDOW = 100
 LABELS = {
     "asrl": "ASRL",
@@ -118,7 +120,7 @@ def plot_comparison(paths: list[Path], out: Path, points: int = 200) -> tuple[Pa
     """Write the figure (PNG) and return it with the table rows."""
     runs = [read_run(p) for p in paths]
     groups = group(runs)
-    domains = [d for d in ("navigation", "racing") if any(k[0] == d for k in groups)]
+    domains = [d for d in DOMAINS if any(k[0] == d for k in groups)]
     fig, axes = plt.subplots(
         len(ROWS), len(domains), figsize=(5.5 * len(domains), 9), sharex="col", squeeze=False
     )

@@ -23,13 +23,13 @@ from asrl_cli.evaluation.tables import (
     family_stats,
     fmt,
     headline_metrics,
-    is_racing,
     markdown_table,
     ordered,
     summary_row,
     title,
     write_csv,
 )
+from asrl_cli.evaluation.tables import grid_metrics as tables_grid_metrics
 from asrl_cli.evaluation.vary import Setting, Vary, settings
 from asrl_cli.provenance import provenance, provenance_columns
 
@@ -217,9 +217,8 @@ def summary_markdown(rows: list[dict], metrics: list[str], meta: dict[str, Any])
 
 
 def grid_metrics(rows: list[dict]) -> list[str]:
-    """success/win, collision, length; racing adds the mean rank."""
-    metrics = headline_metrics(rows[0])
-    return [*metrics, "mean_rank"] if is_racing(rows[0]) else metrics
+    """The domain's headline metrics, and its ranked metric where it has one (racing's rank)."""
+    return tables_grid_metrics(rows[0])
 
 
 def write_outputs(out: Path, rows: list[dict], meta: dict[str, Any]) -> dict[str, Path]:

@@ -34,6 +34,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from asrl_cli import outputs
+from asrl_cli.envs.contract import safe_env
 from asrl_cli.evaluation.runner import Controller
 
 VIDEOS = "videos"  # the videos' directory in an eval's OUT and in a cell's directory
@@ -58,21 +59,16 @@ def ffmpeg_available() -> bool:
 def step_seconds(env: gym.Env) -> float | None:
     """Simulated seconds covered by one ``env.step``, or None if the env does not tell.
 
-    Read from ``env.unwrapped.step_duration_s`` if the env has it, else from its world:
-    ``rl_step_s`` (racing), or ``dt_s * frame_skip`` (navigation).
+    An asrl env describes it (`SafeEnv.describe`); another env may set
+    ``env.unwrapped.step_duration_s``.
 
     :param env: the env (wrappers allowed).
     """
-    base = env.unwrapped
-    explicit = getattr(base, "step_duration_s", None)
-    if explicit:
-        return float(explicit)
-    world = getattr(base, "world", None)
-    if getattr(world, "rl_step_s", None):
-        return float(world.rl_step_s)
-    if getattr(world, "dt_s", None):
-        return float(world.dt_s) * float(getattr(world, "frame_skip", 1) or 1)
-    return None
+    asrl_env = safe_env(env)
+    if asrl_env is not None:
+        return asrl_env.describe().step_seconds
+    explicit = getattr(env.unwrapped, "step_duration_s", None)
+    return float(explicit) if explicit else None
 
 
 def default_fps(env: gym.Env) -> float:
@@ -93,19 +89,14 @@ def _horizon_steps(env: gym.Env) -> int | None:
     spec = getattr(env, "spec", None)
     if spec is not None and spec.max_episode_steps:
         return int(spec.max_episode_steps)
-    world = getattr(env.unwrapped, "world", None)
-    if getattr(world, "timeout_steps", None):  # simulation steps, frame_skip per env step
-        return math.ceil(world.timeout_steps / (getattr(world, "frame_skip", 1) or 1))
-    seconds = step_seconds(env)
-    if getattr(world, "timeout_s", None) and seconds:
-        return math.ceil(world.timeout_s / seconds)
-    return None
+    asrl_env = safe_env(env)
+    return None if asrl_env is None else asrl_env.describe().horizon_steps
 
 
 def _gamma_names(env: gym.Env) -> list[str] | None:
     """Names of the env's gamma groups, if it declares them."""
-    groups = getattr(getattr(env.unwrapped, "compiled", None), "gamma_groups", None)
-    return None if groups is None else [str(g) for g in groups]
+    asrl_env = safe_env(env)
+    return None if asrl_env is None else asrl_env.describe().gamma_groups
 
 
 def _fit(image: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -312,8 +303,7 @@ def record_episode(
         total_r += float(reward)
         total_c += float(info.get("cost", 0.0))
         if strip is not None:
-            filt = getattr(env.unwrapped, "last_filter", None)
-            trace.add(info, None if filt is None else np.asarray(filt.gamma))
+            trace.add(info, None)  # an asrl env's info carries the gamma (StepInfo)
         final = terminated or truncated
         if steps % stride and not final:
             continue

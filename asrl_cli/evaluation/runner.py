@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from asrl_cli import outputs
+from asrl_cli.envs.contract import action_heads_of
 from asrl_cli.provenance import provenance
 
 ADAPTIVE_NEEDS_A_CONTROLLER = (
@@ -87,9 +88,7 @@ def attach_policy(env: gym.Env, path, deterministic: bool = True):
 
     policy = LoadedPolicy.load(path)
     env = policy.wrap_env(env)
-    policy.check_spaces(
-        env.observation_space, env.action_space, getattr(env.unwrapped, "action_heads", None)
-    )
+    policy.check_spaces(env.observation_space, env.action_space, action_heads_of(env))
     return env, PolicyController(policy, deterministic=deterministic)
 
 
@@ -215,7 +214,7 @@ def summarize(
 ) -> dict:
     """The summary.json figures, each rate and mean with its 95 % interval.
 
-    :param domain_metrics: per-episode metric -> summary key (an env's `summary_metrics`,
+    :param domain_metrics: per-episode metric -> summary key (an env's `metrics.summary`,
         e.g. racing's rank -> mean_rank).
     """
     n = len(records)

@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 from asrl_cli import outputs
+from asrl_cli.envs.contract import summary_metrics_of
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.evaluation.controllers import nominal_override
 from asrl_cli.evaluation.plots import plot_runs
@@ -56,7 +57,7 @@ def evaluate_policy_and_baselines(
     extra = [nominal_override(nominal)] if nominal else []
     compiled = compile_file(scenario, extra)
     env, controller = attach_policy(env_from_compiled(compiled), policy_path)
-    metrics = getattr(env.unwrapped, "summary_metrics", None)
+    metrics = summary_metrics_of(env)
     out = {
         "adaptive (policy)": summarize(
             run_episodes(env, controller, seeds),

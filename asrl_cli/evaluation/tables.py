@@ -1,5 +1,6 @@
 """Rows and tables shared by grids, sweeps and reports: a cell summary as one flat CSV row, the
-headline metrics of a domain, and how each metric is named and printed."""
+headline metrics of a domain (from the `DOMAINS` table), and how each metric is named and
+printed."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from asrl_cli import outputs
+from asrl_cli.envs.domains import domain_for_metrics
 
 SKIP_KEYS = ("cell", "cell_id", "controller", "scenario_sha256", "seed", "episodes")
 
@@ -41,17 +43,19 @@ def fmt(metric: str, value: float | None) -> str:
     return f"{0.0 if round(value, decimals) == 0 else value:.{decimals}f}"  # never "-0.000"
 
 
-def is_racing(keys: Iterable[str]) -> bool:
-    return "win_rate" in set(keys)
-
-
 def headline_metrics(keys: Iterable[str], *, rank: bool = False) -> list[str]:
-    """success (navigation) or win (racing) rate, collision rate, episode length; with
-    `rank`, racing's mean rank in place of the length."""
-    keys = set(keys)
-    if is_racing(keys):
-        return ["win_rate", "collision_rate", "mean_rank" if rank else "mean_length_steps"]
-    return ["success_rate", "collision_rate", "mean_length_steps"]
+    """The headline metrics of the domain whose results these are (its `metrics.headline`:
+    success or win rate, collision rate, episode length); with `rank`, the domain's ranked
+    metric (racing's mean rank) in place of the length, where it has one."""
+    spec = domain_for_metrics(keys).metrics
+    primary, collision, length = spec.headline
+    return [primary, collision, spec.ranked if rank and spec.ranked else length]
+
+
+def grid_metrics(keys: Iterable[str]) -> list[str]:
+    """The headline metrics, then the domain's ranked metric where it has one."""
+    spec = domain_for_metrics(keys).metrics
+    return [*spec.headline, *([spec.ranked] if spec.ranked else [])]
 
 
 def summary_row(summary: dict) -> dict[str, Any]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -365,24 +364,6 @@ class Track:
         self._validate()
 
     # ------------------------------------------------------------------ construction helpers
-    @classmethod
-    def from_file(cls, path: str | Path, **kwargs: Any) -> Track:
-        """Load a track: ``.yaml``/``.yml`` authored format or ``.csv`` centerline.
-
-        :param path: track file.
-        :param kwargs: passed to the loader (:func:`asrl_cli.worlds.track_io.load_track_yaml`
-            or :func:`asrl_cli.worlds.track_io.import_centerline`).
-        :raises TrackError: unknown extension or invalid content.
-        """
-        from asrl_cli.worlds import track_io  # local import: track_io depends on this module
-
-        suffix = Path(path).suffix.lower()
-        if suffix in (".yaml", ".yml"):
-            return track_io.load_track_yaml(path, **kwargs)
-        if suffix == ".csv":
-            return track_io.import_centerline(path, **kwargs)
-        raise TrackError(f"{path}: unknown track file type {suffix!r} (expected .yaml or .csv)")
-
     def reverse(self) -> Track:
         """The same track driven in the opposite direction, starting at the same point.
 

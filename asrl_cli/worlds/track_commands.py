@@ -20,6 +20,7 @@ from typing import Any
 from asrl_cli.worlds.collision import CAR_WIDTH_M
 from asrl_cli.worlds.raceline import Raceline, given_raceline, min_curvature_raceline
 from asrl_cli.worlds.track import Track
+from asrl_cli.worlds.track_files import read_track
 from asrl_cli.worlds.track_io import (
     import_centerline,
     import_raceline,
@@ -84,7 +85,7 @@ def show_track(
     :return: the PNG path.
     :raises TrackError: invalid track or raceline file.
     """
-    track = Track.from_file(track_path)
+    track = read_track(track_path)
     sidecar = raceline_sidecar(track_path)
     raceline: Raceline
     if raceline_margin_m is None and track.raceline is not None:
@@ -161,7 +162,7 @@ def compute_raceline(
         or None).
     :raises TrackError: invalid track file.
     """
-    track = Track.from_file(track_path)
+    track = read_track(track_path)
     raceline = min_curvature_raceline(track, margin_m, **limits)
     written = None
     if out_csv is not None:

@@ -1,10 +1,10 @@
 """Racing scenario -> CompiledRacing: car models at the simulation and the control step, the
-ego's barriers (walls, opponents) with their gamma groups, and the track with its raceline."""
+ego's barriers (walls, opponents) with their gamma groups, and the track with its raceline
+(the racing row of the `DOMAINS` table)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
@@ -18,15 +18,18 @@ from asrl_cli.model.barriers import (
 from asrl_cli.model.classk_forms import CompiledForm
 from asrl_cli.model.compile import (
     AgentSafetyPlan,
-    _fallback,
-    _plan,
+    agent_plan,
     class_k_forms,
+    fallback_function,
     filter_model_for,
+    model_resolver,
 )
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import CompiledModel
 from asrl_cli.scenario.errors import Problem
-from asrl_cli.scenario.registry import LoadedScenario, shipped_dir
+from asrl_cli.scenario.registry import LoadedScenario
+from asrl_cli.worlds.track import TrackError
+from asrl_cli.worlds.track_files import load_track, resolve_track, shipped_tracks
 
 CAR_ROLES = ("position", "heading", "speed")
 CAR_INPUTS = {"a": 1, "beta": 1}
@@ -73,40 +76,18 @@ class CompiledRacing:
         )
 
 
-@lru_cache(maxsize=8)
-def load_track(path: str, margin_m: float, v_max: float, a_lat: float):
-    """Track and its raceline (the track file's own, else the minimum-curvature one), built
-    once per process and setting."""
-    from asrl_cli.worlds.raceline import raceline_for
-    from asrl_cli.worlds.track import Track
-
-    track = Track.from_file(path)
-    raceline = raceline_for(track, margin_m, v_max=v_max, a_lat_max=a_lat)
-    return track, raceline
-
-
-def resolve_track(name: str, base_dir: Path) -> Path | None:
-    """A path relative to the scenario, or a shipped track by file name or stem."""
-    for candidate in (base_dir / name, Path(name)):
-        if candidate.is_file():
-            return candidate.resolve()
-    folder = shipped_dir("tracks")
-    for candidate in (folder / Path(name).name, folder / f"{Path(name).name}.yaml"):
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> CompiledRacing:
+def compile_racing(loaded: LoadedScenario) -> CompiledRacing:
+    """Build the cars, the ego's barriers and the track; all problems are raised together as
+    ScenarioError."""
     spec, world = loaded.spec, loaded.spec.world
+    ctx = CompileContext(loaded.doc.marks)
+    model_for = model_resolver(spec, ctx, loaded.path.parent, world.dt_s)
     agents = spec.agents
     track_path = resolve_track(world.track, loaded.path.parent)
     if track_path is None:
-        shipped = ", ".join(sorted(p.stem for p in shipped_dir("tracks").glob("*.yaml")))
+        shipped = ", ".join(shipped_tracks())
         ctx.error(("world", "track"), f"no track '{world.track}' (shipped: {shipped})")
     else:
-        from asrl_cli.worlds.track import TrackError
-
         try:
             load_track(
                 str(track_path),
@@ -161,7 +142,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
                 ("safety", "barriers", i, "for_each"),
                 "for_each: obstacle: racing worlds have no obstacles (navigation worlds do)",
             )
-    plan = _plan(agents.ego, "ego", barriers, by_name, ctx)
+    plan = agent_plan(agents.ego, "ego", barriers, by_name, ctx)
     plan.filter_model = ego_filter
     groups = list(dict.fromkeys(b.group for b in plan.barriers))
     if not agents.ego.safety.barriers:
@@ -172,7 +153,7 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
             ("agents", "opponents", "max_count"),
             f"is {max_opponents}, below count {agents.opponents.count}",
         )
-    fallback = _fallback(spec, ego, ctx)  # evaluated with the true params
+    fallback = fallback_function(spec, ego, ctx)  # evaluated with the true params
     forms = class_k_forms(spec.safety.class_k, groups, None, ctx)
     ctx.raise_if_any()
     return CompiledRacing(
