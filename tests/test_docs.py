@@ -189,7 +189,7 @@ def test_racing_tutorial_imports_races_and_draws_its_tracks(tmp_path, monkeypatc
     pointer = tmp_path / "tracks" / "yas_import.yaml"
     block = _yaml_block(section, "# tracks/yas_import.yaml")
     pointer.write_text(block.replace("../../shared/", f"{SHARED}/"))
-    from asrl_cli.worlds.track import Track
+    from asrl_cli.worlds.track_files import read_track
 
-    imported = Track.from_file(tmp_path / "tracks" / "yas.yaml")
-    assert Track.from_file(pointer).length == pytest.approx(imported.length, rel=1e-3)
+    imported = read_track(tmp_path / "tracks" / "yas.yaml")
+    assert read_track(pointer).length == pytest.approx(imported.length, rel=1e-3)

@@ -68,8 +68,8 @@ def test_every_track_is_built_with_the_env_not_per_reset(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("a track was loaded after the env was built")
 
-    monkeypatch.setattr("asrl_cli.worlds.track.Track.from_file", refuse)
-    monkeypatch.setattr("asrl_cli.worlds.raceline.raceline_for", refuse)
+    monkeypatch.setattr("asrl_cli.worlds.track_files.read_track", refuse)
+    monkeypatch.setattr("asrl_cli.worlds.track_files.raceline_for", refuse)
     seen = set()
     for seed in range(10):
         obs, info = env.reset(seed=seed)
