@@ -15,6 +15,9 @@ from numpy.typing import ArrayLike
 
 from asrl_cli.worlds.track import FloatArray
 
+# The car-model params the planners' limits are read from (VehicleLimits.from_params).
+VEHICLE_LIMIT_PARAMS = ("lf", "lr", "a_max", "beta_max", "steer_max", "v_min", "v_max", "v_switch")
+
 
 @dataclass(frozen=True)
 class VehicleLimits:
@@ -40,6 +43,22 @@ class VehicleLimits:
     def wheelbase(self) -> float:
         """lf + lr, m."""
         return self.lf + self.lr
+
+    @classmethod
+    def from_params(cls, params: dict[str, float]) -> VehicleLimits:
+        """The limits of a car model's params: ``lf``, ``lr``, ``a_max``, ``beta_max``,
+        ``v_min``, ``v_max`` (and ``steer_max``, ``v_switch`` if the model has them) where
+        present, the F1TENTH defaults for the rest; the P gains follow the simulator's rule
+        ``10 a_max / v_max`` and ``10 a_max / |v_min|`` (exactly the defaults for the shipped
+        car, tests/test_behaviour_registry.py)."""
+        given = {k: float(params[k]) for k in VEHICLE_LIMIT_PARAMS if k in params}
+        limits = cls(**given)
+        gains = {}
+        if "a_max" in given or "v_max" in given:
+            gains["kp_accel"] = 10.0 * limits.a_max / limits.v_max
+        if "a_max" in given or "v_min" in given:
+            gains["kp_brake"] = 10.0 * limits.a_max / abs(limits.v_min)
+        return cls(**given, **gains)
 
 
 F1TENTH = VehicleLimits()
@@ -258,6 +277,7 @@ def _per_car(path_xy: ArrayLike, n: int) -> FloatArray:
 
 __all__ = [
     "F1TENTH",
+    "VEHICLE_LIMIT_PARAMS",
     "VehicleLimits",
     "lookahead_point",
     "project_onto_path",

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from asrl_cli.behaviours import registry as behaviours
 from asrl_cli.behaviours.constrained_mpc import ConstrainedMpc
 from asrl_cli.behaviours.mpc import build_lq_mpc
 from asrl_cli.model.barriers import build_rows_function
@@ -21,7 +22,6 @@ from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
 from asrl_cli.safety.objective import build_state_target
-from asrl_cli.safety.small_qp import build_others_filter
 from asrl_cli.worlds.navigation import spawn
 from asrl_cli.worlds.obstacles import Obstacles, place
 
@@ -118,40 +118,20 @@ class NavigationEnv(gym.Env):
                 bounds=self._bounds,
             )
         )
-        # Controllers compiled to C once (cached on disk across processes).
-        agents = spec.agents
-        self._mpc = {
-            role: NativeFunction(build_lq_mpc(self.model, getattr(agents, role).nominal.horizon))
-            for role in ("ego", "others")
-        }
+        # The ego's nominal MPC, compiled to C once (cached on disk across processes).
+        nominal = ego.nominal
+        self._mpc = NativeFunction(build_lq_mpc(self.model, nominal.horizon))
         # nominal.constrained: the bounds hold over the horizon (the Riccati input is its
         # fallback where osqp fails)
-        self._constrained = {
-            role: ConstrainedMpc(self.model, getattr(agents, role).nominal.horizon)
-            for role in ("ego", "others")
-            if getattr(agents, role).nominal.constrained
-        }
-        self._mpc_weights = {
-            role: (
-                compiled.state_weights[role],
-                np.array([getattr(agents, role).nominal.input_weight]),
-            )
-            for role in ("ego", "others")
-        }
-        others = compiled.others_plan
-        self._others_filter = (
-            NativeFunction(
-                build_others_filter(
-                    others.barriers,
-                    self.model,
-                    compiled.max_agents - 1,
-                    others.gamma,
-                    forms=compiled.forms,
-                    n_obstacles=self.n_obstacles,
-                )
-            )
-            if others.barriers
-            else None
+        self._constrained = (
+            ConstrainedMpc(self.model, nominal.horizon) if nominal.constrained else None
+        )
+        self._mpc_weights = (compiled.state_weights["ego"], np.array([nominal.input_weight]))
+        # The other robots' behaviour (registry name agents.others.behaviour.planner).
+        others = spec.agents.others
+        self.others = behaviours.make(
+            others.behaviour.planner,
+            behaviours.BehaviourSetup(spec=others, model=self.model, world={"compiled": compiled}),
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
         exact = exact and (self._bounds is None or self._bounds.affine_in_u)
@@ -222,17 +202,17 @@ class NavigationEnv(gym.Env):
             obstacles=obstacles,
         )
         self.ep.min_distance = float(np.min(np.linalg.norm(starts[1:] - starts[0], axis=1)))
-        for role, mpc in self._constrained.items():
-            rows = slice(0, 1) if role == "ego" else slice(1, n)
-            mpc.reset(x_lo[rows], x_hi[rows], u_lo[rows], u_hi[rows])
+        if self._constrained is not None:
+            self._constrained.reset(x_lo[:1], x_hi[:1], u_lo[:1], u_hi[:1])
         self.work = self._workspace(self.ep)
+        self._start_others(seed)
         self.last_filter = None
         return self._observe(), {"n_agents": n, "d_s_others": self._others_param("D_s")}
 
     def _workspace(self, ep: Episode) -> _Workspace:
         """Buffers and views reused by every step of the episode: the compiled functions then
         see the same arrays each call and skip re-binding them (a few us per array)."""
-        n, nu, model = ep.n, self.model.nu, self.model
+        n, nu = ep.n, self.model.nu
         u_nom = np.zeros((n, nu))
         w = _Workspace(
             u_nom=u_nom,
@@ -244,10 +224,7 @@ class NavigationEnv(gym.Env):
             x_nbrs=ep.x[1:],
             theta_nbrs=ep.theta[1:],
         )
-        w.mpc_views = {
-            "ego": (ep.x[0:1], ep.target[0:1], ep.theta[0:1], u_nom[0:1]),
-            "others": (ep.x[1:], ep.target[1:], ep.theta[1:], u_nom[1:]),
-        }
+        w.mpc_view = (ep.x[0:1], ep.target[0:1], ep.theta[0:1], u_nom[0:1])
         w.ego_params = {name: rows[0] for name, rows in ep.barrier_params.items()}
         geometry = ep.obstacles.circles.ravel() if ep.obstacles is not None else np.zeros(0)
         w.obstacle_slots = ep.obstacles.circles if ep.obstacles is not None else np.zeros((0, 3))
@@ -269,34 +246,27 @@ class NavigationEnv(gym.Env):
         w.box = [np.zeros((1, nu)), np.zeros((1, nu)), np.zeros((1, 1))]
         if self.filter.stage is not None:
             self._bind_stage(ep, w, geometry)
-        # The reactive robots' filters: each sees every other robot in a fixed number of
-        # neighbour slots; unused slots point at a far-away dummy row with used = 0.
-        owners, m = ep.owners, self.compiled.max_agents - 1
-        idx = np.full((owners.size, m), n, dtype=int)
-        for r, i in enumerate(owners):
-            nbrs = [j for j in range(n) if j != i]
-            idx[r, : len(nbrs)] = nbrs
-        w.nbr_idx = idx
-        w.x_pad = np.zeros((n + 1, model.nx))
-        w.x_pad[n, self._p] = 1e4  # the dummy neighbour
-        w.nbr_x = np.zeros((owners.size, m, model.nx))
-        w.nbr_x_flat = w.nbr_x.reshape(owners.size, m * model.nx)
-        theta_pad = np.vstack([ep.theta, ep.theta[:1]])
-        w.nbr_theta = theta_pad[idx].reshape(owners.size, m * theta_pad.shape[1]).copy()
-        w.own_x = np.zeros((owners.size, model.nx))
-        w.own_theta = ep.theta[owners]
-        blocks = [
-            ep.barrier_params[b.name][owners]
-            if not b.per_obstacle
-            else np.hstack([ep.barrier_params[b.name][owners], np.tile(geometry, (owners.size, 1))])
-            for b in self.compiled.others_plan.barriers
-        ]
-        w.own_params = np.hstack(blocks) if blocks else np.zeros((owners.size, 0))
-        w.own_used = (idx < n).astype(float)
-        w.own_lo, w.own_hi = ep.u_lo[owners], ep.u_hi[owners]
-        w.own_u, w.own_sol = np.zeros((owners.size, nu)), np.zeros((owners.size, nu))
-        w.own_feasible = np.zeros((owners.size, 1))
         return w
+
+    def _start_others(self, seed: int | None) -> None:
+        """The other robots' behaviour starts the episode, on a view of it."""
+        ep = self.ep
+        self._view = behaviours.AgentsView.of(
+            x=ep.x,
+            theta=ep.theta,
+            u_lo=ep.u_lo,
+            u_hi=ep.u_hi,
+            x_lo=ep.x_lo,
+            x_hi=ep.x_hi,
+            driven=slice(1, ep.n),
+            world={
+                "target": ep.target,
+                "barrier_params": ep.barrier_params,
+                "reactive": ep.reactive,
+                "obstacles": ep.obstacles,
+            },
+        )
+        self.others.reset(seed, self._view)
 
     def _draw_barrier_params(self, n: int, rng) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Barrier params per robot (row 0 the ego), and which other robots filter at all."""
@@ -384,7 +354,8 @@ class NavigationEnv(gym.Env):
         self._nominal(waypoint)
         u = w.u
         u[:] = w.u_nom
-        self._filter_others(u)
+        if ep.n > 1:
+            u[1:] = self.others.inputs(self._view)
         res = self._filter_ego(gamma)
         u[0] = res.u
         du = res.u - w.u_nom[0]
@@ -409,21 +380,19 @@ class NavigationEnv(gym.Env):
         return (d_before - d_after) / (ep.start_distance + 1e-6), collided, reached
 
     def _nominal(self, waypoint) -> None:
-        """MPC inputs of every robot (work.u_nom), before any safety filter."""
+        """The ego's MPC input (work.u_nom[0]), before its safety filter."""
         ep, w = self.ep, self.work
         if waypoint is not None:
             nominal = self.compiled.spec.agents.ego.nominal
             if nominal.waypoint_residual:
                 waypoint = np.clip(self._goal_waypoint() + waypoint, -1.0, 1.0)
             ep.target[0, self._p] = ep.x[0, self._p] + waypoint * nominal.waypoint_range_m
-        for role, (x, target, theta, out) in w.mpc_views.items():
-            q, r = self._mpc_weights[role]
-            self._mpc[role].batch(x, target, theta, q, r, out=[out])
-        np.clip(w.u_nom, ep.u_lo, ep.u_hi, out=w.u_nom)
-        for role, mpc in self._constrained.items():
-            x, target, theta, out = w.mpc_views[role]
-            q, r = self._mpc_weights[role]
-            mpc.solve(x, target, theta, q, r, fallback=out.copy(), out=out)
+        x, target, theta, out = w.mpc_view
+        q, r = self._mpc_weights
+        self._mpc.batch(x, target, theta, q, r, out=[out])
+        np.clip(out, ep.u_lo[:1], ep.u_hi[:1], out=out)
+        if self._constrained is not None:
+            self._constrained.solve(x, target, theta, q, r, fallback=out.copy(), out=out)
 
     def _bind_stage(self, ep: Episode, w: _Workspace, geometry: np.ndarray) -> None:
         """The stage's row inputs: the neighbours in max_agents - 1 slots (unused ones far
@@ -449,30 +418,6 @@ class NavigationEnv(gym.Env):
             np.concatenate(params) if params else np.zeros(0),
             w.active.astype(float),
         )
-
-    def _filter_others(self, u: np.ndarray) -> None:
-        """Reactive robots project their MPC input with their own CBF (fixed gamma): rows and
-        exact 2-D projection of every reactive robot in one compiled call. Writes into u."""
-        ep, w = self.ep, self.work
-        if ep.owners.size == 0 or self._others_filter is None:
-            return
-        w.x_pad[: ep.n] = ep.x
-        np.take(w.x_pad, w.nbr_idx, axis=0, out=w.nbr_x)
-        np.take(w.u_nom, ep.owners, axis=0, out=w.own_u)
-        np.take(ep.x, ep.owners, axis=0, out=w.own_x)
-        self._others_filter.batch(
-            w.own_x,
-            w.own_u,
-            w.nbr_x_flat,
-            w.own_theta,
-            w.nbr_theta,
-            w.own_params,
-            w.own_used,
-            w.own_lo,
-            w.own_hi,
-            out=[w.own_sol, w.own_feasible],
-        )
-        u[ep.owners] = w.own_sol
 
     def _ego_rows(self, u_lin: np.ndarray) -> None:
         """The ego's barrier rows linearised at u_lin, written into the QP's row buffers."""
@@ -583,7 +528,7 @@ class _Workspace:
     theta0: np.ndarray
     x_nbrs: np.ndarray
     theta_nbrs: np.ndarray
-    mpc_views: dict = field(default_factory=dict)
+    mpc_view: tuple = ()  # the ego's MPC (x, target, theta, out) views
     ego_params: dict = field(default_factory=dict)
     ego_row_views: list = field(default_factory=list)
     bound_views: list = field(default_factory=list)  # the state-bound rows' outputs
@@ -595,21 +540,6 @@ class _Workspace:
     slot_x: np.ndarray | None = None  # the ego stage's neighbour slots (NavigationEnv._bind_stage)
     obstacle_slots: np.ndarray | None = None  # (k, 3) obstacles, the "other" of obstacle rows
     no_params: np.ndarray | None = None  # (k, 0): obstacles have no params
-    # the reactive robots' filters
-    nbr_idx: np.ndarray | None = None
-    x_pad: np.ndarray | None = None
-    nbr_x: np.ndarray | None = None
-    nbr_x_flat: np.ndarray | None = None
-    nbr_theta: np.ndarray | None = None
-    own_x: np.ndarray | None = None
-    own_theta: np.ndarray | None = None
-    own_params: np.ndarray | None = None
-    own_used: np.ndarray | None = None
-    own_lo: np.ndarray | None = None
-    own_hi: np.ndarray | None = None
-    own_u: np.ndarray | None = None
-    own_sol: np.ndarray | None = None
-    own_feasible: np.ndarray | None = None
 
 
 class _StepStats:

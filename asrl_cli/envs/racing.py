@@ -18,12 +18,10 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from asrl_cli.behaviours.compiled_control import pursuit_command
-from asrl_cli.behaviours.follow_the_gap import FollowTheGap
+from asrl_cli.behaviours import registry as behaviours
 from asrl_cli.behaviours.lattice import LatticePlanner
 from asrl_cli.behaviours.local_plan import FrenetLocalPlanner
-from asrl_cli.behaviours.pure_pursuit import PurePursuit
-from asrl_cli.behaviours.vehicle_control import to_model_input
+from asrl_cli.behaviours.vehicle_control import VehicleLimits
 from asrl_cli.model.barriers import build_rows_function
 from asrl_cli.model.compile import sample
 from asrl_cli.model.compile_racing import TRACK_CONTEXT, CompiledRacing
@@ -31,7 +29,6 @@ from asrl_cli.model.native import NativeFunction
 from asrl_cli.safety.classk import gammas
 from asrl_cli.safety.filter import FilterResult, SafetyFilter, SolveLog
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, rectangles_overlap
-from asrl_cli.worlds.lidar import Lidar
 
 # How a race ends for the ego, exactly one per episode: it crossed the line first; the race
 # ended (someone crossed the line) with the ego not first; it touched a car (checked first:
@@ -159,22 +156,31 @@ class RacingEnv(gym.Env):
         self.filter.attach_stage(rows)  # the SQP iterations as compiled calls of these rows
         self.segments = TrackSegments(self.track)
         self._footprint_diagonal = float(np.hypot(world.car_length_m, world.car_width_m))
-        self.pursuit = PurePursuit(self.raceline)
-        self.pursuit.use_track(self.track)
-        self._pursuit_command = pursuit_command()  # compiled steer + speed laws, all cars at once
-        behaviour = spec.agents.opponents.behaviour
-        self.lidar = (
-            Lidar(self.track, n_beams=world.lidar_beams, fov_rad=world.lidar_fov_rad)
-            if behaviour.planner == "follow_the_gap"
-            else None
+        # The planners' vehicle limits are the cars' compiled params (the scenario's `params:`
+        # included; compile requires them fixed numbers).
+        self.ego_limits = _limits(self.model, ego.params)
+        opponents = spec.agents.opponents
+        self.opponents = behaviours.make(
+            opponents.behaviour.planner,
+            behaviours.BehaviourSetup(
+                spec=opponents,
+                model=self.opp_model,
+                limits=_limits(self.opp_model, opponents.params),
+                world={
+                    "track": self.track,
+                    "raceline": self.raceline,
+                    "lidar_beams": world.lidar_beams,
+                    "lidar_fov_rad": world.lidar_fov_rad,
+                },
+            ),
         )
-        self.gap = FollowTheGap(world.lidar_beams, world.lidar_fov_rad) if self.lidar else None
         self.local_planner = FrenetLocalPlanner(
             self.track,
             l_min_m=ego.nominal.lookahead_min_m,
             l_max_m=ego.nominal.lookahead_max_m,
             l_scale_mps=ego.nominal.lookahead_scale_mps,
             v_max_mps=ego.nominal.v_max_mps,
+            limits=self.ego_limits,
         )
         exact = all(b.affine_in_u for b in compiled.ego_plan.barriers)
         exact = exact and (self._bounds is None or self._bounds.affine_in_u)
@@ -320,22 +326,31 @@ class RacingEnv(gym.Env):
         self._kin = np.take(x, self._kin_cols, axis=1)
         self._ego_pose, self._ego_v = self._kin[:1, :3], self._kin[:1, 3:]
         self._opp_pose, self._opp_v = self._kin[1:, :3], self._kin[1:, 3:]
-        self._lattices = self._make_lattices(n)
+        self._ego_lattice = (
+            None if self.e2e else LatticePlanner(self.track, self.raceline, limits=self.ego_limits)
+        )
+        self._track_s_now = np.zeros(n)  # refreshed by _write_context, read by the opponents
+        self._heading_now = np.zeros(n)
+        self._view = behaviours.AgentsView.of(
+            x=x,
+            theta=theta,
+            u_lo=u_lo,
+            u_hi=u_hi,
+            x_lo=x_lo,
+            x_hi=x_hi,
+            driven=slice(1, n),
+            world={
+                "kinematics": self._kin,
+                "track_s": self._track_s_now,
+                "track_heading": self._heading_now,
+                "speed_scale": scale,
+            },
+        )
+        self.opponents.reset(seed, self._view)
         self._plan = None
         self.last_filter = None
         self.race.rank_history.append(self._rank())
         return self._observe(), {"n_opponents": n_opp, "speed_scale": scale.tolist()}
-
-    def _make_lattices(self, n: int) -> list[LatticePlanner]:
-        """Lattice planners: the ego's (ablation) and the opponents' (if they use it)."""
-        spec = self.compiled.spec
-        lattices: list[LatticePlanner | None] = [None] * n
-        if not self.e2e:
-            lattices[0] = LatticePlanner(self.track, self.raceline)
-        if spec.agents.opponents.behaviour.planner == "lattice":
-            for i in range(1, n):
-                lattices[i] = LatticePlanner(self.track, self.raceline)
-        return lattices
 
     # ------------------------------------------------------------------ step
 
@@ -440,6 +455,8 @@ class RacingEnv(gym.Env):
         their joins alike, which is what the one-step prediction of the wall rows needs."""
         race = self.race
         s = self._track_s()
+        self._track_s_now[:] = s
+        self._heading_now[:] = self._t_heading[self._idx(s)]
         x = race.x
         ey = x[:, self._ey] if self._ey is not None else 0.0
         here = self._linear(s)
@@ -477,34 +494,11 @@ class RacingEnv(gym.Env):
         return self._kin[:, :3]
 
     def _opponent_inputs(self) -> np.ndarray:
-        race = self.race
-        u = np.zeros((race.n, 2))
-        if race.n == 1:
-            return u
-        planner = self.compiled.spec.agents.opponents.behaviour.planner
-        if planner == "pure_pursuit":  # the kinematics buffer is fresh (see _control_step)
-            v = self._kin[1:, 3]
-            target, speed, _ = self.pursuit.targets_by_s(self._track_s()[1:], v, race.speed_scale)
-            u[1:] = self._pursuit_command.batch(
-                self._opp_pose, self._opp_v, target, speed[:, None]
-            )[0]
-        elif planner == "follow_the_gap":
-            all_poses = self._poses()
-            for k in range(1, race.n):
-                others = np.delete(all_poses, k, axis=0)
-                scan = self.lidar.scan(all_poses[k], others)
-                heading_err = all_poses[k, 2] - self._t_heading[self._idx(self._track_s()[k])]
-                act = self.gap.act(scan, race.speed_scale[k - 1], heading_err)
-                u[k] = to_model_input(act.steer, act.speed, race.x[k, self._v])[0]
-        else:
-            full = self._kin
-            for k in range(1, race.n):
-                u[k] = self._lattices[k].model_input(
-                    full[k, :3],
-                    float(full[k, 3]),
-                    np.delete(full, k, axis=0),
-                    race.speed_scale[k - 1],
-                )
+        """Every car's input row; the opponents' from their behaviour (the view is fresh: the
+        kinematics buffer and the track s were refreshed by this control step)."""
+        u = np.zeros((self.race.n, 2))
+        if self.race.n > 1:
+            u[1:] = self.opponents.inputs(self._view)
         return u
 
     def _ego_nominal(self) -> np.ndarray:
@@ -512,7 +506,7 @@ class RacingEnv(gym.Env):
         if self.e2e:
             return self.local_planner.model_input(self._ego_pose, self._ego_v, self._plan)[0]
         full = self._kin
-        return self._lattices[0].model_input(full[0, :3], float(full[0, 3]), full[1:])
+        return self._ego_lattice.model_input(full[0, :3], float(full[0, 3]), full[1:])
 
     def _filter(self, u_nom: np.ndarray, gamma: np.ndarray) -> FilterResult:
         race = self.race
@@ -740,3 +734,10 @@ class RacingEnv(gym.Env):
         from asrl_cli.envs.render import draw_racing
 
         return draw_racing(self)
+
+
+def _limits(model, overrides: dict) -> VehicleLimits:
+    """A car group's vehicle limits: its model's params with the group's fixed overrides."""
+    params = dict(zip(model.param_names, model.param_defaults.tolist(), strict=True))
+    params.update({k: v for k, v in overrides.items() if isinstance(v, int | float)})
+    return VehicleLimits.from_params(params)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from asrl_cli.behaviours import registry as behaviours
 from asrl_cli.model.barriers import (
     CompiledBarrier,
     StateBoundRows,
@@ -161,6 +162,8 @@ def compile_scenario(loaded: LoadedScenario):
             f"(ego uses '{spec.agents.ego.dynamics}'); params may differ per agent",
         )
     _check_navigation_model(ego_model, ctx)
+    planner = spec.agents.others.behaviour.planner
+    check_behaviour(ctx, ("agents", "others", "behaviour", "planner"), planner, "navigation")
     ego_filter = filter_model_for(spec.agents.ego, "ego", ego_model, other_model, resolve, ctx)
     for role in ("ego", "others"):
         agent = getattr(spec.agents, role)
@@ -301,6 +304,16 @@ def filter_model_for(agent, role: str, own, other, resolve, ctx, dt: float | Non
                 f"(params: {', '.join(model.param_names)})",
             )
     return model
+
+
+def check_behaviour(ctx: CompileContext, path: tuple, name: str, world: str) -> None:
+    """A behaviour name must be registered for this world's agents."""
+    entry = behaviours.entry(name)
+    if entry is not None and entry.world == world:
+        return
+    known = ", ".join(behaviours.names(world))
+    where = f" (it drives {entry.world} agents)" if entry is not None else ""
+    ctx.error(path, f"no {world} behaviour '{name}'{where}; registered: {known}")
 
 
 def _check_navigation_model(model: CompiledModel | None, ctx: CompileContext) -> None:

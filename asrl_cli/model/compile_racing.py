@@ -9,6 +9,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from asrl_cli.behaviours.vehicle_control import VEHICLE_LIMIT_PARAMS
 from asrl_cli.model.barriers import (
     CompiledBarrier,
     StateBoundRows,
@@ -20,6 +21,7 @@ from asrl_cli.model.compile import (
     AgentSafetyPlan,
     _fallback,
     _plan,
+    check_behaviour,
     class_k_forms,
     filter_model_for,
 )
@@ -135,6 +137,16 @@ def compile_racing(loaded: LoadedScenario, ctx: CompileContext, model_for) -> Co
     for role, model in (("ego", ego), ("opponents", opponent)):
         if model is not None:
             _check_car(model, role, ctx)
+    planner = agents.opponents.behaviour.planner
+    check_behaviour(ctx, ("agents", "opponents", "behaviour", "planner"), planner, "racing")
+    for role, agent in (("ego", agents.ego), ("opponents", agents.opponents)):
+        for key, value in agent.params.items():
+            if key in VEHICLE_LIMIT_PARAMS and not isinstance(value, int | float):
+                ctx.error(
+                    ("agents", role, "params", key),
+                    "the planners' vehicle limits come from the car's params, fixed per "
+                    f"scenario: give {key} a number, not a distribution",
+                )
     if None in (ego, opponent, ego_filter, opponent_filter) or ctx.problems:
         ctx.raise_if_any()
     for role, agent in (("ego", agents.ego), ("opponents", agents.opponents)):

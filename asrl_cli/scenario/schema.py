@@ -491,11 +491,26 @@ class Agent(Strict):
     safety: AgentSafety = Field(default_factory=AgentSafety)
 
 
+class OthersBehaviour(Strict):
+    """How navigation's other robots choose their inputs."""
+
+    planner: str = Field(
+        "mpc_cbf",
+        description="A registered navigation behaviour (asrl_cli/behaviours/registry.py): "
+        "mpc_cbf, the MPC of `nominal` to the robot's goal projected by its own barriers "
+        "(`safety`) at its fixed gamma (the paper's other robots).",
+    )
+
+
+class OtherRobots(Agent):
+    behaviour: OthersBehaviour = Field(default_factory=OthersBehaviour)
+
+
 class Agents(Strict):
     """Navigation: the ego and the other robots."""
 
     ego: Agent = Field(description="The agent driven by the policy.")
-    others: Agent = Field(description="The other robots (count from world.n_agents - 1).")
+    others: OtherRobots = Field(description="The other robots (count from world.n_agents - 1).")
 
 
 class RacingNominal(Strict):
@@ -526,10 +541,10 @@ class RacingEgo(Strict):
 class OpponentBehaviour(Strict):
     """An opponent planner (they ignore the ego, as the authors' opponents do)."""
 
-    planner: Literal["pure_pursuit", "follow_the_gap", "lattice"] = Field(
+    planner: str = Field(
         "pure_pursuit",
-        description="pure_pursuit of the raceline, follow_the_gap on a LiDAR "
-        "scan, or the lattice planner.",
+        description="A registered racing behaviour (asrl_cli/behaviours/registry.py): "
+        "pure_pursuit of the raceline, follow_the_gap on a LiDAR scan, or the lattice planner.",
     )
     speed_scale: Sampled = Field(
         Normal(normal=NormalSpec(mean=0.6, std=0.05), clip=(0.0, 1.0)),

@@ -41,9 +41,9 @@ def main() -> None:
         ep.start_distance = float(np.linalg.norm(ep.goals[0] - ep.x[0, :2]))
         ep.min_distance = float(np.min(np.linalg.norm(ep.x[1:, :2] - ep.x[0, :2], axis=1)))
         inner.work = inner._workspace(ep)
-        for role, mpc in inner._constrained.items():
-            rows = slice(0, 1) if role == "ego" else slice(1, ep.n)
-            mpc.reset(ep.x_lo[rows], ep.x_hi[rows], ep.u_lo[rows], ep.u_hi[rows])
+        if inner._constrained is not None:
+            inner._constrained.reset(ep.x_lo[:1], ep.x_hi[:1], ep.u_lo[:1], ep.u_hi[:1])
+        inner._start_others(k)  # the other robots see the replaced episode
         obs, done, steps = inner._observe(), False, 0
         while not done:
             obs, _, terminated, truncated, info = env.step(controller.act(obs))
