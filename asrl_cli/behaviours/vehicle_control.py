@@ -60,6 +60,14 @@ class VehicleLimits:
             gains["kp_brake"] = 10.0 * limits.a_max / abs(limits.v_min)
         return cls(**given, **gains)
 
+    @classmethod
+    def of_model(cls, model, overrides: dict) -> VehicleLimits:
+        """A car group's limits: its compiled model's params (``param_names``,
+        ``param_defaults``) with the group's fixed ``params:`` overrides."""
+        params = dict(zip(model.param_names, model.param_defaults.tolist(), strict=True))
+        params.update({k: v for k, v in overrides.items() if isinstance(v, int | float)})
+        return cls.from_params(params)
+
 
 F1TENTH = VehicleLimits()
 

@@ -158,14 +158,14 @@ class RacingEnv(gym.Env):
         self._footprint_diagonal = float(np.hypot(world.car_length_m, world.car_width_m))
         # The planners' vehicle limits are the cars' compiled params (the scenario's `params:`
         # included; compile requires them fixed numbers).
-        self.ego_limits = _limits(self.model, ego.params)
+        self.ego_limits = VehicleLimits.of_model(self.model, ego.params)
         opponents = spec.agents.opponents
         self.opponents = behaviours.make(
             opponents.behaviour.planner,
             behaviours.BehaviourSetup(
                 spec=opponents,
                 model=self.opp_model,
-                limits=_limits(self.opp_model, opponents.params),
+                limits=VehicleLimits.of_model(self.opp_model, opponents.params),
                 world={
                     "track": self.track,
                     "raceline": self.raceline,
@@ -734,10 +734,3 @@ class RacingEnv(gym.Env):
         from asrl_cli.envs.render import draw_racing
 
         return draw_racing(self)
-
-
-def _limits(model, overrides: dict) -> VehicleLimits:
-    """A car group's vehicle limits: its model's params with the group's fixed overrides."""
-    params = dict(zip(model.param_names, model.param_defaults.tolist(), strict=True))
-    params.update({k: v for k, v in overrides.items() if isinstance(v, int | float)})
-    return VehicleLimits.from_params(params)
