@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from asrl_cli.cli import app
@@ -129,3 +130,67 @@ def test_docs_replaces_an_existing_reference(tmp_path):
     result = CliRunner().invoke(app, ["docs", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert out.read_text() == generate()
+
+
+def _plaza_commands() -> list[list[str]]:
+    """The command lines of the tutorial's plaza section (section 9)."""
+    text = (DOCS / "tutorial.md").read_text()
+    section = text.split("## 9. A whole family: the plaza", 1)[1].split("\n## ", 1)[0]
+    (block,) = re.findall(r"```\n(asrl .*?)```", section, re.S)
+    return [line.split()[1:] for line in block.strip().splitlines()]
+
+
+def _shrunk(args: list[str], out: Path) -> list[str]:
+    """A tutorial command at test size: fewer episodes and gammas, short episodes, output in
+    a temporary directory."""
+    small = {"--episodes": "1", "--gammas": "2", "--steps": "64"}
+    shrunk = [small[args[i - 1]] if i and args[i - 1] in small else a for i, a in enumerate(args)]
+    if "--out" in shrunk:
+        k = shrunk.index("--out") + 1
+        shrunk[k] = str(out / Path(shrunk[k]).name)
+    if shrunk[0] != "validate":
+        shrunk += ["--set", "world.timeout_steps=12"]
+    return shrunk
+
+
+def test_tutorial_plaza_excerpt_is_the_shipped_file():
+    """Section 9 quotes scenarios/plaza.yaml: every key of the excerpt has the shipped value."""
+    from ruamel.yaml import YAML
+
+    excerpt = YAML(typ="safe").load(tutorial_scenario("plaza_excerpt.yaml"))
+    shipped = YAML(typ="safe").load((DOCS.parent / "scenarios" / "plaza.yaml").read_text())
+
+    def same(part, full, where):
+        if isinstance(part, dict):
+            for key, value in part.items():
+                assert key in full, f"{where}.{key} is not in plaza.yaml"
+                same(value, full[key], f"{where}.{key}")
+        elif isinstance(part, list) and part and isinstance(part[0], dict) and "name" in part[0]:
+            by_name = {b["name"]: b for b in full}
+            for item in part:
+                same(item, by_name[item["name"]], f"{where}[{item['name']}]")
+        else:
+            assert part == full, f"{where}: tutorial {part!r}, plaza.yaml {full!r}"
+
+    same(excerpt, shipped, "plaza")
+
+
+def test_tutorial_plaza_commands_run(tmp_path):
+    """Every command of section 9 but training (test_every_command trains every shipped
+    scenario at a tiny size; the slow test below runs the tutorial's line)."""
+    commands = [c for c in _plaza_commands() if c[0] != "train"]
+    assert [c[0] for c in commands] == ["validate", "eval", "render", "grid"]
+    for args in commands:
+        result = runner.invoke(app, _shrunk(args, tmp_path))
+        assert result.exit_code == 0, (args, result.output)
+    summary = json.loads((tmp_path / "plaza" / "summary.json").read_text())
+    assert summary["episodes"] == 1
+    assert (tmp_path / "plaza.gif").stat().st_size > 0
+    assert (tmp_path / "plaza_grid" / "results.csv").is_file()
+
+
+@pytest.mark.slow
+def test_tutorial_plaza_training_line_runs(tmp_path):
+    (args,) = [c for c in _plaza_commands() if c[0] == "train"]
+    result = runner.invoke(app, [*args, "--runs", str(tmp_path), "--no-progress"])
+    assert result.exit_code == 0, result.output
