@@ -49,14 +49,16 @@ class VehicleLimits:
         """The limits of a car model's params: ``lf``, ``lr``, ``a_max``, ``beta_max``,
         ``v_min``, ``v_max`` (and ``steer_max``, ``v_switch`` if the model has them) where
         present, the F1TENTH defaults for the rest; the P gains follow the simulator's rule
-        ``10 a_max / v_max`` and ``10 a_max / |v_min|`` (exactly the defaults for the shipped
+        ``10 a_max / v_max`` and ``10 a_max / |v_min|`` (the default braking gain when v_min is 0;
+        exactly the defaults for the shipped
         car, tests/test_behaviour_registry.py)."""
         given = {k: float(params[k]) for k in VEHICLE_LIMIT_PARAMS if k in params}
         limits = cls(**given)
         gains = {}
         if "a_max" in given or "v_max" in given:
             gains["kp_accel"] = 10.0 * limits.a_max / limits.v_max
-        if "a_max" in given or "v_min" in given:
+        # A car that cannot reverse (v_min 0) has no such range: it keeps the default gain.
+        if ("a_max" in given or "v_min" in given) and limits.v_min != 0.0:
             gains["kp_brake"] = 10.0 * limits.a_max / abs(limits.v_min)
         return cls(**given, **gains)
 
