@@ -15,6 +15,9 @@ from numpy.typing import ArrayLike
 
 from asrl_cli.worlds.track import FloatArray
 
+# The car-model params the planners' limits are read from (VehicleLimits.from_params).
+VEHICLE_LIMIT_PARAMS = ("lf", "lr", "a_max", "beta_max", "steer_max", "v_min", "v_max", "v_switch")
+
 
 @dataclass(frozen=True)
 class VehicleLimits:
@@ -40,6 +43,32 @@ class VehicleLimits:
     def wheelbase(self) -> float:
         """lf + lr, m."""
         return self.lf + self.lr
+
+    @classmethod
+    def from_params(cls, params: dict[str, float]) -> VehicleLimits:
+        """The limits of a car model's params: ``lf``, ``lr``, ``a_max``, ``beta_max``,
+        ``v_min``, ``v_max`` (and ``steer_max``, ``v_switch`` if the model has them) where
+        present, the F1TENTH defaults for the rest; the P gains follow the simulator's rule
+        ``10 a_max / v_max`` and ``10 a_max / |v_min|`` (the default braking gain when v_min is 0;
+        exactly the defaults for the shipped
+        car, tests/test_behaviour_registry.py)."""
+        given = {k: float(params[k]) for k in VEHICLE_LIMIT_PARAMS if k in params}
+        limits = cls(**given)
+        gains = {}
+        if "a_max" in given or "v_max" in given:
+            gains["kp_accel"] = 10.0 * limits.a_max / limits.v_max
+        # A car that cannot reverse (v_min 0) has no such range: it keeps the default gain.
+        if ("a_max" in given or "v_min" in given) and limits.v_min != 0.0:
+            gains["kp_brake"] = 10.0 * limits.a_max / abs(limits.v_min)
+        return cls(**given, **gains)
+
+    @classmethod
+    def of_model(cls, model, overrides: dict) -> VehicleLimits:
+        """A car group's limits: its compiled model's params (``param_names``,
+        ``param_defaults``) with the group's fixed ``params:`` overrides."""
+        params = dict(zip(model.param_names, model.param_defaults.tolist(), strict=True))
+        params.update({k: v for k, v in overrides.items() if isinstance(v, int | float)})
+        return cls.from_params(params)
 
 
 F1TENTH = VehicleLimits()
@@ -258,6 +287,7 @@ def _per_car(path_xy: ArrayLike, n: int) -> FloatArray:
 
 __all__ = [
     "F1TENTH",
+    "VEHICLE_LIMIT_PARAMS",
     "VehicleLimits",
     "lookahead_point",
     "project_onto_path",

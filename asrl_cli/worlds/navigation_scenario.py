@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from asrl_cli.behaviours.registry import check_behaviour
 from asrl_cli.model.barriers import compile_state_bounds
 from asrl_cli.model.compile import (
     CompiledScenario,
@@ -44,6 +45,8 @@ def compile_navigation(loaded: LoadedScenario) -> CompiledScenario:
             f"(ego uses '{spec.agents.ego.dynamics}'); params may differ per agent",
         )
     _check_navigation_model(ego_model, ctx)
+    planner = spec.agents.others.behaviour.planner
+    check_behaviour(ctx, ("agents", "others", "behaviour", "planner"), planner, "navigation")
     ego_filter = filter_model_for(spec.agents.ego, "ego", ego_model, other_model, resolve, ctx)
     for role in ("ego", "others"):
         agent = getattr(spec.agents, role)
