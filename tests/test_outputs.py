@@ -473,7 +473,9 @@ def test_ctrl_c_of_eval_keeps_old_results_marked_and_holds_out_meanwhile(tmp_pat
     out = tmp_path / "out"
     assert run(*EVAL, "--episodes", "1", "--record", "1", "--out", out).exit_code == 0
     before = snapshot(out)
-    proc = cli_process(*EVAL, "--episodes", "500", "--out", out)
+    # far more episodes than the test lasts: it is interrupted long before the end (500 once
+    # finished first on a busy machine while the second command started)
+    proc = cli_process(*EVAL, "--episodes", "20000", "--out", out)
     try:
         wait_for(lambda: (out / outputs.INCOMPLETE).exists(), 180, proc)
         second = run(*EVAL, "--episodes", "1", "--out", out)  # while the first one runs
