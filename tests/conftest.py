@@ -6,6 +6,13 @@ import signal
 
 import pytest
 
+# A suite started as a background job of a non-interactive shell (`cmd &` in a script) inherits
+# SIGINT ignored, and Python then installs no KeyboardInterrupt handler: start from the state an
+# interactive start gives, which the Ctrl-C tests (and their child processes) rely on.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
 
 @pytest.fixture(autouse=True)
 def _sigint_left_as_found(request):
