@@ -12,9 +12,7 @@ import casadi as ca
 from asrl_cli.behaviours.registry import check_behaviour
 from asrl_cli.behaviours.vehicle_control import VEHICLE_LIMIT_PARAMS
 from asrl_cli.model.barriers import (
-    CompiledBarrier,
     StateBoundRows,
-    compile_barrier,
     compile_state_bounds,
 )
 from asrl_cli.model.classk_forms import CompiledForm
@@ -22,6 +20,7 @@ from asrl_cli.model.compile import (
     AgentSafetyPlan,
     agent_plan,
     class_k_forms,
+    compile_barriers,
     fallback_function,
     filter_model_for,
     model_resolver,
@@ -134,20 +133,10 @@ def compile_racing(loaded: LoadedScenario) -> CompiledRacing:
         ctx.guard(
             ("agents", role, "params"), lambda a=agent: ego.params({k: 0.0 for k in a.params})
         )
-    barriers: dict[str, CompiledBarrier] = {}
     by_name = {b.name: (i, b) for i, b in enumerate(spec.safety.barriers)}
-    for i, b in enumerate(spec.safety.barriers):
-        compiled = compile_barrier(
-            b,
-            ego_filter,
-            opponent_filter,
-            spec.safety.other_prediction,
-            ctx,
-            ("safety", "barriers", i),
-            prediction_params=agents.ego.safety.barrier_model,
-        )
-        if compiled is not None:
-            barriers[b.name] = compiled
+    barriers = compile_barriers(
+        spec, ego_filter, opponent_filter, ctx, agents.ego.safety.barrier_model
+    )
     for i, b in enumerate(spec.safety.barriers):
         if b.for_each == "obstacle":
             ctx.error(
