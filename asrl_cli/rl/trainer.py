@@ -249,22 +249,28 @@ def _append_whole(path: Path, text: str) -> None:
         os.close(fd)
 
 
+def _start_csv(path: Path, columns, keep_until: int | None) -> None:
+    """A new log with its header, or on resume the old one cut after update `keep_until`
+    (rows a kill wrote for an update the resume repeats)."""
+    if keep_until is None or not path.exists():
+        atomic_write_text(",".join(columns) + "\n", path)
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["update"]) <= keep_until]
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(text.getvalue(), path)
+
+
 class _ProgressCSV:
     """``progress.csv``: one row per update, flushed and fsynced; on resume, rows after the
     resumed update (written before a kill that lost that update) are dropped first."""
 
     def __init__(self, path: Path, keep_until: int | None) -> None:
         self.path = path
-        if keep_until is None or not path.exists():
-            atomic_write_text(",".join(PROGRESS_COLUMNS) + "\n", path)
-        else:
-            with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["update"]) <= keep_until]
-            text = io.StringIO()
-            writer = csv.DictWriter(text, fieldnames=PROGRESS_COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(rows)
-            atomic_write_text(text.getvalue(), path)
+        _start_csv(path, PROGRESS_COLUMNS, keep_until)
 
     def append(self, row: Mapping[str, float]) -> None:
         cells = []
@@ -611,16 +617,7 @@ class _EpisodesCSV:
 
     def __init__(self, path: Path, keep_until: int | None) -> None:
         self.path = path
-        if keep_until is None or not path.exists():
-            atomic_write_text(",".join(EPISODE_COLUMNS) + "\n", path)
-        else:
-            with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["update"]) <= keep_until]
-            text = io.StringIO()
-            writer = csv.DictWriter(text, fieldnames=EPISODE_COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(rows)
-            atomic_write_text(text.getvalue(), path)
+        _start_csv(path, EPISODE_COLUMNS, keep_until)
 
     def append(self, update: int, steps_before: int, stats: RolloutStats) -> None:
         ends = stats.episode_end_steps or [0] * len(stats.episode_returns)
