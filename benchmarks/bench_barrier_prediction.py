@@ -90,6 +90,8 @@ def measure(scenario: str, track: str, steps: int) -> dict[str, float]:
     inner, controller = env.unwrapped, BuiltinController(env)
     ego_filter = inner._filter
     pending: list[tuple[int, np.ndarray]] = []  # (control step, its prediction)
+    # The rows' h_next is the tightened condition's left side: the margin is added back.
+    margins = np.array([b.robust_margin for b in inner.compiled.ego_plan.barriers[WALL_ROWS]])
     misses, curvature = [], []
 
     def predicting_filter(u_nom, gamma):
@@ -101,7 +103,8 @@ def measure(scenario: str, track: str, steps: int) -> dict[str, float]:
             misses.append(h_now - pending.pop()[1])
             curvature.append(abs(inner._t_curv[inner._idx(inner._track_s()[0])]))
         res = ego_filter(u_nom, gamma)
-        pending[:] = [(step, inner._barrier_rows(res.u)[1][WALL_ROWS].copy())]  # applied input
+        predicted = inner._barrier_rows(res.u)[1][WALL_ROWS] + margins  # at the applied input
+        pending[:] = [(step, predicted)]
         return res
 
     inner._filter = predicting_filter

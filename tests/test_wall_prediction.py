@@ -23,6 +23,13 @@ segments:
 WALLS = slice(0, 2)  # wall_left, wall_right
 
 
+def _predicted(inner, u: np.ndarray) -> np.ndarray:
+    """The wall rows' predicted h at the next step: the rows' h_next carries the barriers'
+    robust margin subtracted (the tightened condition's left side), added back here."""
+    margins = [b.robust_margin for b in inner.compiled.ego_plan.barriers[WALLS]]
+    return inner._barrier_rows(u)[1][WALLS] + np.array(margins)
+
+
 def _exact_frenet(xy: np.ndarray) -> tuple[float, float]:
     """s and ey of a point on the counter-clockwise circle (s = 0 at its lowest point)."""
     angle = math.atan2(xy[1], xy[0]) + math.pi / 2
@@ -85,7 +92,7 @@ def test_wall_prediction_is_exact_on_an_arc(circle_env, s, ey, epsi, v, u) -> No
     inner = circle_env
     u = np.array(u, dtype=float)
     _place(inner, s, ey, epsi, v)
-    h_now, h_pred = (a[WALLS].copy() for a in inner._barrier_rows(u)[:2])
+    h_now, h_pred = inner._barrier_rows(u)[0][WALLS].copy(), _predicted(inner, u)
     assert np.any(np.abs(h_pred - h_now) > 1e-3)  # the step changes h: a real test
     _one_step(inner, u)
     h_measured = inner._barrier_rows(u)[0][WALLS]
@@ -100,7 +107,7 @@ def test_frozen_heading_misses_on_the_arc(circle_env) -> None:
     _place(inner, 3.0, 0.2, 0.08, 5.0)
     for b in inner.compiled.ego_plan.barriers[:2]:
         inner.race.barrier_params[b.name][b.param_names.index("track_curvature")] = 0.0
-    h_pred = inner._barrier_rows(u)[1][WALLS].copy()
+    h_pred = _predicted(inner, u)
     _one_step(inner, u)
     miss = np.abs(inner._barrier_rows(u)[0][WALLS] - h_pred)
     assert miss.max() > 1e-3

@@ -60,6 +60,7 @@ class CompiledBarrier:
     )  # (x_ego, u, x_other, theta_b, theta_ego, theta_other) -> (h, h_next, dh_next/du)
     affine_in_u: bool  # h(f(x, u)) affine in u: the linearised row is exact
     order: int = 1  # above 1: the rows (and FilterResult.h) are those of psi_(order-1)
+    robust_margin: float = 0.0  # row_fn's h_next has this subtracted (the condition's left side)
     per_obstacle: bool = False  # one row per static obstacle: x_other is its [x, y, r]
 
     def params(self, overrides: dict[str, float] | None = None) -> np.ndarray:
@@ -308,7 +309,10 @@ def compile_barrier(
         return None
     grad = ca.jacobian(h_next, u)
     value_fn = ca.Function("h", [x_e, x_o, theta_b], [h])
-    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [psi, h_next, grad.T])
+    # The margin folds into the row's h_next, so every user of the rows (QP, SQP stage, the
+    # nominal check, OD-CBF) enforces the tightened condition without a term of its own.
+    required = h_next - spec.robust_margin
+    row_fn = ca.Function("row", [x_e, u, x_o, theta_b, theta_e, theta_o], [psi, required, grad.T])
     return CompiledBarrier(
         name=spec.name,
         group=spec.gamma,
@@ -323,6 +327,7 @@ def compile_barrier(
         affine_in_u=not ca.depends_on(grad, u),
         order=spec.order,
         per_obstacle=per_obstacle,
+        robust_margin=spec.robust_margin,
     )
 
 

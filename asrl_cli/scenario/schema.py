@@ -703,6 +703,15 @@ class Barrier(Strict):
         description="The class-K terms alpha_1 .. alpha_(order-1), one per inner order "
         "(missing ones: linear with gamma 1).",
     )
+    robust_margin: float = Field(
+        0.0,
+        ge=0,
+        description="Tightens the filter's condition to h(x+) - h(x) + alpha(h(x)) >= "
+        "robust_margin (units of h; 0: the paper's condition), so that a one-step "
+        "prediction error up to this size still leaves h >= 0 (a robust CBF's margin). Its "
+        "use: the filter model's one-step prediction misses the simulator by a little, and "
+        "h rides at 0 where the nominal input presses against the barrier.",
+    )
 
 
 class ClassK(ClassKForm):

@@ -61,7 +61,11 @@ safety:
     # come from the track. The track heading and width at the car are advanced from the
     # context's knot track_s along s (the racing world's docs list the context), as in the
     # car model: the predicted h of the next step is then exact on arcs and where the width
-    # changes too (the paper's frozen heading missed by ~kappa v dt on curves).
+    # changes too (the paper's frozen heading missed by ~kappa v dt on curves). What still
+    # misses is sub-millimetre (the Frenet state is re-projected once per control step, the
+    # SQP accepts rows within 1e-6) and it counts because h rides at 0 where the raceline
+    # meets the margin: robust_margin 1 mm absorbs it (h < 0 on 9.8-28 % of the slack-free
+    # RL steps without it, at most 2 % with it: docs/results/wall_barriers).
     - name: wall_left
       where:
         heading: "track_heading + track_curvature * (ego.s - track_s)"
@@ -71,6 +75,7 @@ safety:
       params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, width_left_rate: 0.0,
                track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
+      robust_margin: 0.001
     - name: wall_right
       where:
         heading: "track_heading + track_curvature * (ego.s - track_s)"
@@ -80,6 +85,7 @@ safety:
       params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, width_right_rate: 0.0,
                track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
+      robust_margin: 0.001
     # Opponents (paper eq. cbf:f110_opponent), braking that fades with speed:
     # a_max (1 - v / v_max), guarded at v >= v_max and at zero distance in the expression.
     - name: opponent
