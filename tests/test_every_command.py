@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+import asrl_cli
 from asrl_cli.cli import app
 from asrl_cli.scenario.registry import load_scenario, shipped_dir, shipped_scenarios
 
@@ -210,7 +211,21 @@ def test_every_policy_scenario_is_shipped():
     assert POLICY_SCENARIOS and POLICY_SCENARIOS <= set(SCENARIOS)
 
 
+def learnable(name: str) -> bool:
+    """The scenario gives a policy something to choose (an action or a gamma head)."""
+    return sum(asrl_cli.make(name).unwrapped.action_heads.values()) > 0
+
+
 @pytest.mark.parametrize(("scenario", "command"), CASES)
 def test_command_on_shipped_scenario(scenario, command, artefacts, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # ship writes policies/ under the working directory
-    CHECKS[command](artefacts(scenario), tmp_path)
+    a = artefacts(scenario)
+    if command in TRAINING and not learnable(scenario):  # plaza_fixed: fixed gamma, MPC nominal
+        if command != "train":
+            pytest.skip(f"{scenario} has no policy head: there is no run to {command}")
+        args = ["train", scenario, "--steps", "64", "--runs", str(tmp_path / "runs")]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2 and "action heads" in result.output
+        assert "Traceback" not in result.output and not (tmp_path / "runs").exists()
+        return
+    CHECKS[command](a, tmp_path)

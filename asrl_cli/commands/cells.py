@@ -28,21 +28,6 @@ from asrl_cli.commands._common import (
 from asrl_cli.evaluation.backends import Backend
 
 
-def _command_text(name: str, *parts: tuple[str, object]) -> str:
-    """The command line that reproduces a grid or sweep, for its markdown page."""
-    import shlex
-
-    words = ["asrl", name]
-    for flag, value in parts:
-        values = value if isinstance(value, list | tuple) else [value]
-        for v in values:
-            if v is None or v is False:
-                continue
-            words += [flag] if flag.startswith("-") else []
-            words += [] if v is True else [str(v)]
-    return shlex.join(words)
-
-
 def _run_cells_with_progress(run, out: Path):
     """Run cells under a progress bar; failed cells are a message and exit code 1 (2 for a
     full disk: the user's to fix). OUT stays marked incomplete either way."""
@@ -105,114 +90,22 @@ def grid(
 ) -> None:
     """The gamma ablation: S-CBF and OD-CBF at evenly spaced gammas, per --vary setting, next
     to the adaptive policy; OUT/results.csv, summary.md, ablation.png."""
-    check_backend(backend)
-    with _claim_cells(out, "grid", episodes, record) as target:
-        _grid(
-            target,
-            scenario,
-            gammas,
-            gamma_range,
-            vary,
-            episodes,
-            seed,
-            policy,
-            nominal,
-            workers,
-            backend,
-            record,
-            list(set_ or []),
-        )
-
-
-def _claim_cells(out: Path, name: str, episodes: int, record: int):
-    """Hold a grid's or sweep's OUT; the first write asked of its disk is one cell."""
-    from asrl_cli.evaluation.record import VIDEO_BYTES
-    from asrl_cli.evaluation.runner import RESULT_BYTES_PER_EPISODE
-
-    need = RESULT_BYTES_PER_EPISODE * episodes + VIDEO_BYTES * record
-    return outputs.claim_dir(out, command=invocation(name), need_bytes=need)
-
-
-def _begin_cells(target: outputs.Claim, cells) -> None:
-    """Mark OUT incomplete once every cell's scenario and policy loaded (a typo in an override
-    or a damaged policy leaves OUT untouched)."""
-    from asrl_cli.evaluation.cells import cell_ids
-
-    cell_ids(cells)
-    target.begin(
-        "The cells under cells/ are complete (each is written whole); the tables and figures "
-        "here, if any, are from an earlier run."
-    )
-
-
-def _grid(
-    target: outputs.Claim,
-    scenario: str,
-    gammas: int,
-    gamma_range: str | None,
-    vary: list[str] | None,
-    episodes: int,
-    seed: int,
-    policy: Path | None,
-    nominal: str | None,
-    workers: int,
-    backend: Backend,
-    record: int,
-    overrides: list[str],
-) -> None:
-    """`asrl grid` once OUT is held."""
     from asrl_cli.evaluation import grid as grid_lib
-    from asrl_cli.evaluation.vary import parse_varies
 
-    out = target.path
-    varies = parse_varies(vary)
-    span = grid_lib.parse_range(gamma_range) if gamma_range else None
-    values = grid_lib.gamma_values(scenario, gammas, span, overrides)
-    entries = grid_lib.build_grid(
-        scenario, values, varies, episodes, seed, policy, nominal, overrides
-    )
-    _begin_cells(target, [e.cell for e in entries])
-    results = _run_cells_with_progress(
-        lambda progress: grid_lib.run_grid(entries, out, workers, progress, record, backend), out
-    )
-    command = _command_text(
-        "grid",
-        ("", scenario),
-        ("--gammas", gammas),
-        ("--range", gamma_range),
-        ("--vary", list(vary or [])),
-        ("--episodes", episodes),
-        ("--seed", seed),
-        ("--policy", policy),
-        ("--nominal", nominal),
-        ("--set", overrides),
-        ("--out", out),
-    )
-    meta = {
-        "scenario": scenario,
-        "gammas": values,
-        "vary": [v.key for v in varies],
-        "episodes": episodes,
-        "seed": seed,
-        "policy": str(policy) if policy else None,
-        "nominal": nominal,
-        "overrides": overrides,
-        "command": command,
-    }
-    rows = grid_lib.result_rows(entries, results)
-    paths = grid_lib.write_outputs(out, rows, meta)
-    target.finish()
-    metrics = grid_lib.grid_metrics(rows)
-    from asrl_cli.evaluation.tables import title
-
-    for setting, lines in grid_lib.summary_tables(rows, metrics).items():
-        t = Table(title=f"{scenario}: {setting}")
-        t.add_column("method")
-        for m in metrics:
-            t.add_column(title(m), justify="right")
-        for line in lines:
-            t.add_row(*line)
-        console.print(t)
+    check_backend(backend)
+    request = grid_lib.GridRequest(
+        scenario, gammas, gamma_range, tuple(vary or ()), episodes, seed, policy, nominal,
+        tuple(set_ or ()),
+    )  # fmt: skip
+    with _claim_cells(out, "grid", episodes, record) as target:
+        plan = grid_lib.plan_grid(request)
+        _begin_cells(target, plan.cells)
+        results = _run_cells_with_progress(
+            lambda bar: grid_lib.run_grid(plan.entries, out, workers, bar, record, backend), out
+        )
+        rows, paths = grid_lib.finish_grid(out, plan, results)
+        target.finish()
+    _print_grid(scenario, rows)
     console.print("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
@@ -239,98 +132,72 @@ def sweep(
     """Generalisation: the policy (and fixed-gamma baselines) over the values of one scenario
     key; OUT/sweep.csv, sweep.md, generalization.png."""
     from asrl_cli.evaluation import sweep as sweep_lib
-    from asrl_cli.evaluation.vary import parse_vary
 
     check_backend(backend)
-    varied = parse_vary(vary)
-    gammas = list(gamma or [])
-    for g in gammas:
-        if not 0 < g <= 1:
-            raise ValueError(f"--gamma {g}: a fixed gamma must be in (0, 1]")
-    overrides = list(set_ or [])
+    request = sweep_lib.SweepRequest(
+        policy, scenario, vary, episodes, seed, tuple(gamma or ()), nominal, tuple(set_ or ())
+    )
+    sweep_lib.check_gammas(request.gammas)  # before OUT is touched
     with _claim_cells(out, "sweep", episodes, record) as target:
-        entries = sweep_lib.build_sweep(
-            policy, scenario, varied, episodes, seed, gammas, nominal, overrides
+        plan = sweep_lib.plan_sweep(request)
+        _begin_cells(target, plan.cells)
+        results = _run_cells_with_progress(
+            lambda bar: sweep_lib.run_sweep(plan.entries, out, workers, bar, record, backend), out
         )
-        _sweep(
-            target,
-            entries,
-            policy,
-            scenario,
-            vary,
-            varied,
-            episodes,
-            seed,
-            gammas,
-            nominal,
-            workers,
-            backend,
-            record,
-            overrides,
-        )
+        rows, paths = sweep_lib.finish_sweep(out, plan, results)
+        target.finish()
+    _print_sweep(plan.varied.key, scenario, rows)
+    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
-def _sweep(
-    target: outputs.Claim,
-    entries,
-    policy: Path,
-    scenario: str,
-    vary: str,
-    varied,
-    episodes: int,
-    seed: int,
-    gammas: list[float],
-    nominal: str | None,
-    workers: int,
-    backend: Backend,
-    record: int,
-    overrides: list[str],
-) -> None:
-    """`asrl sweep` once OUT is held and its cells are built."""
-    from asrl_cli.evaluation import sweep as sweep_lib
+def _print_grid(scenario: str, rows: list[dict]) -> None:
+    """The grid's summary tables on the console, one per setting."""
+    from asrl_cli.evaluation.grid import grid_metrics, summary_tables
+    from asrl_cli.evaluation.tables import title
+
+    metrics = grid_metrics(rows)
+    for setting, lines in summary_tables(rows, metrics).items():
+        t = Table(title=f"{scenario}: {setting}")
+        t.add_column("method")
+        for m in metrics:
+            t.add_column(title(m), justify="right")
+        for line in lines:
+            t.add_row(*line)
+        console.print(t)
+
+
+def _print_sweep(key: str, scenario: str, rows: list[dict]) -> None:
+    """The sweep's table on the console: one row per value and controller."""
     from asrl_cli.evaluation.tables import fmt, headline_metrics, title
 
-    out = target.path
-    _begin_cells(target, [e.cell for e in entries])
-    results = _run_cells_with_progress(
-        lambda progress: sweep_lib.run_sweep(entries, out, workers, progress, record, backend),
-        out,
-    )
-    command = _command_text(
-        "sweep",
-        ("--policy", policy),
-        ("--scenario", scenario),
-        ("--vary", vary),
-        ("--episodes", episodes),
-        ("--seed", seed),
-        ("--gamma", gammas),
-        ("--nominal", nominal),
-        ("--set", overrides),
-        ("--out", out),
-    )
-    meta = {
-        "scenario": scenario,
-        "key": varied.key,
-        "values": list(varied.values),
-        "episodes": episodes,
-        "seed": seed,
-        "policy": str(policy),
-        "gammas": gammas,
-        "nominal": nominal,
-        "overrides": overrides,
-        "command": command,
-    }
-    rows = sweep_lib.result_rows(entries, results, varied.key)
-    paths = sweep_lib.write_outputs(out, rows, meta, policy)
-    target.finish()
     metrics = headline_metrics(rows[0], rank=True)
-    t = Table(title=f"sweep {varied.key} on {scenario}")
-    for col in (varied.key, "controller", *(title(m) for m in metrics)):
+    t = Table(title=f"sweep {key} on {scenario}")
+    for col in (key, "controller", *(title(m) for m in metrics)):
         t.add_column(col, justify="right")
     for r in rows:
         t.add_row(r["value"], r["controller"], *(fmt(m, r.get(m)) for m in metrics))
     console.print(t)
-    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
+
+
+def _claim_cells(out: Path, name: str, episodes: int, record: int):
+    """Hold a grid's or sweep's OUT; the first write asked of its disk is one cell."""
+    from asrl_cli.evaluation.record import VIDEO_BYTES
+    from asrl_cli.evaluation.runner import RESULT_BYTES_PER_EPISODE
+
+    need = RESULT_BYTES_PER_EPISODE * episodes + VIDEO_BYTES * record
+    return outputs.claim_dir(out, command=invocation(name), need_bytes=need)
+
+
+def _begin_cells(target: outputs.Claim, cells) -> None:
+    """Mark OUT incomplete once every cell's scenario and policy loaded (a typo in an override
+    or a damaged policy leaves OUT untouched)."""
+    from asrl_cli.evaluation.cells import cell_ids
+
+    cell_ids(cells)
+    target.begin(
+        "The cells under cells/ are complete (each is written whole); the tables and figures "
+        "here, if any, are from an earlier run."
+    )
 
 
 @user_errors

@@ -121,10 +121,20 @@ def safe_env(env: gym.Env) -> SafeEnv | None:
     return base if isinstance(base, SafeEnv) else None
 
 
+@runtime_checkable
+class DeclaresActionHeads(Protocol):
+    """The one member of the contract a trainer needs, for envs that are not asrl's: how the
+    flat action splits into heads (None: the whole action is one head)."""
+
+    action_heads: Mapping[str, int] | None
+
+
 def action_heads_of(env: gym.Env) -> dict[str, int] | None:
-    """An asrl env's action heads; None for another env (its whole action is one head)."""
-    base = safe_env(env)
-    return None if base is None else dict(base.action_heads)
+    """The env's action heads (an asrl env's, or any env's that declares them); None when the
+    env declares none (its whole action is one head)."""
+    base = env.unwrapped
+    heads = base.action_heads if isinstance(base, DeclaresActionHeads) else None
+    return None if heads is None else {str(k): int(v) for k, v in dict(heads).items()}
 
 
 def summary_metrics_of(env: gym.Env) -> dict[str, str]:

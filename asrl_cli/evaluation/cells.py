@@ -96,6 +96,22 @@ class Cell:
         return asdict(self)
 
 
+def command_line(name: str, *parts: tuple[str, object]) -> str:
+    """The `asrl NAME ...` line that reproduces a grid or sweep, for its pages: each part is
+    (flag, value or list of values); None and False are left out, True is the bare flag, an
+    empty flag puts the value alone (a positional argument)."""
+    import shlex
+
+    words = ["asrl", name]
+    for flag, value in parts:
+        for v in value if isinstance(value, list | tuple) else [value]:
+            if v is None or v is False:
+                continue
+            words += [flag] if flag else []
+            words += [] if v is True else [str(v)]
+    return shlex.join(words)
+
+
 def controller_overrides(controller: dict[str, Any]) -> list[str]:
     """The class-K overrides of a fixed-gamma (S-CBF) or OD-CBF controller; none for a policy."""
     kind = controller["kind"]

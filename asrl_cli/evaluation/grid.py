@@ -18,7 +18,7 @@ from rich.progress import Progress
 
 from asrl_cli import outputs
 from asrl_cli.evaluation.backends import Backend
-from asrl_cli.evaluation.cells import Cell, CellResult, run_cells
+from asrl_cli.evaluation.cells import Cell, CellResult, command_line, run_cells
 from asrl_cli.evaluation.tables import (
     family_stats,
     fmt,
@@ -46,6 +46,85 @@ class GridEntry:
     family: str  # S-CBF | OD-CBF | adaptive
     gamma: float | None  # None for the adaptive policy
     cell: Cell
+
+
+@dataclass(frozen=True)
+class GridRequest:
+    """What `asrl grid` is asked; its cells follow from it (`plan_grid`)."""
+
+    scenario: str
+    gammas: int
+    gamma_range: str | None = None  # "LOW,HIGH"; None: the scenario's class_k.range
+    vary: tuple[str, ...] = ()
+    episodes: int = 100
+    seed: int = 0
+    policy: Path | None = None
+    nominal: str | None = None
+    overrides: tuple[str, ...] = ()
+
+    def command(self, out: Path) -> str:
+        """The command line that reproduces the grid into `out`."""
+        return command_line(
+            "grid",
+            ("", self.scenario),
+            ("--gammas", self.gammas),
+            ("--range", self.gamma_range),
+            ("--vary", list(self.vary)),
+            ("--episodes", self.episodes),
+            ("--seed", self.seed),
+            ("--policy", self.policy),
+            ("--nominal", self.nominal),
+            ("--set", list(self.overrides)),
+            ("--out", out),
+        )
+
+
+@dataclass
+class GridPlan:
+    """A request's gammas, settings and cells (every scenario and policy already loaded)."""
+
+    request: GridRequest
+    gamma_values: list[float]
+    varies: list[Vary]
+    entries: list[GridEntry]
+
+    @property
+    def cells(self) -> list[Cell]:
+        return [e.cell for e in self.entries]
+
+
+def plan_grid(request: GridRequest) -> GridPlan:
+    """The cells of a request; raises ValueError / ScenarioError on a bad request."""
+    from asrl_cli.evaluation.vary import parse_varies
+
+    r, overrides = request, list(request.overrides)
+    varies = parse_varies(list(r.vary))
+    span = parse_range(r.gamma_range) if r.gamma_range else None
+    values = gamma_values(r.scenario, r.gammas, span, overrides)
+    entries = build_grid(
+        r.scenario, values, varies, r.episodes, r.seed, r.policy, r.nominal, overrides
+    )
+    return GridPlan(request, values, varies, entries)
+
+
+def finish_grid(
+    out: Path, plan: GridPlan, results: list[CellResult]
+) -> tuple[list[dict], dict[str, Path]]:
+    """The grid's rows and its pages in OUT (results.csv, summary.md, ablation.png, grid.json)."""
+    r = plan.request
+    meta = {
+        "scenario": r.scenario,
+        "gammas": plan.gamma_values,
+        "vary": [v.key for v in plan.varies],
+        "episodes": r.episodes,
+        "seed": r.seed,
+        "policy": str(r.policy) if r.policy else None,
+        "nominal": r.nominal,
+        "overrides": list(r.overrides),
+        "command": r.command(out),
+    }
+    rows = result_rows(plan.entries, results)
+    return rows, write_outputs(out, rows, meta)
 
 
 def parse_range(text: str) -> tuple[float, float]:

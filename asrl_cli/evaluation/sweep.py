@@ -17,7 +17,7 @@ from rich.progress import Progress
 
 from asrl_cli import outputs
 from asrl_cli.evaluation.backends import Backend
-from asrl_cli.evaluation.cells import Cell, CellResult, run_cells
+from asrl_cli.evaluation.cells import Cell, CellResult, command_line, run_cells
 from asrl_cli.evaluation.figures import TrainingRange, generalization_figure
 from asrl_cli.evaluation.tables import (
     fmt,
@@ -42,6 +42,90 @@ class SweepEntry:
     label: str  # "adaptive" or "S-CBF γ=0.5"
     gamma: float | None
     cell: Cell
+
+
+@dataclass(frozen=True)
+class SweepRequest:
+    """What `asrl sweep` is asked; its cells follow from it (`plan_sweep`)."""
+
+    policy: Path
+    scenario: str
+    vary: str  # KEY=V1,V2,... | KEY=A..B | KEY=A..B:STEP
+    episodes: int = 100
+    seed: int = 0
+    gammas: tuple[float, ...] = ()  # fixed-gamma S-CBF baselines beside the policy
+    nominal: str | None = None
+    overrides: tuple[str, ...] = ()
+
+    def command(self, out: Path) -> str:
+        """The command line that reproduces the sweep into `out`."""
+        return command_line(
+            "sweep",
+            ("--policy", self.policy),
+            ("--scenario", self.scenario),
+            ("--vary", self.vary),
+            ("--episodes", self.episodes),
+            ("--seed", self.seed),
+            ("--gamma", list(self.gammas)),
+            ("--nominal", self.nominal),
+            ("--set", list(self.overrides)),
+            ("--out", out),
+        )
+
+
+@dataclass
+class SweepPlan:
+    """A request's varied key and cells (every scenario and the policy already loaded)."""
+
+    request: SweepRequest
+    varied: Vary
+    entries: list[SweepEntry]
+
+    @property
+    def cells(self) -> list[Cell]:
+        return [e.cell for e in self.entries]
+
+
+def check_gammas(gammas: tuple[float, ...]) -> None:
+    """A fixed gamma is in (0, 1]; raises ValueError naming the first that is not."""
+    for g in gammas:
+        if not 0 < g <= 1:
+            raise ValueError(f"--gamma {g}: a fixed gamma must be in (0, 1]")
+
+
+def plan_sweep(request: SweepRequest) -> SweepPlan:
+    """The cells of a request; raises ValueError / ScenarioError on a bad request."""
+    from asrl_cli.evaluation.vary import parse_vary
+
+    r = request
+    varied = parse_vary(r.vary)
+    check_gammas(r.gammas)
+    entries = build_sweep(
+        r.policy, r.scenario, varied, r.episodes, r.seed, list(r.gammas), r.nominal,
+        list(r.overrides),
+    )  # fmt: skip
+    return SweepPlan(request, varied, entries)
+
+
+def finish_sweep(
+    out: Path, plan: SweepPlan, results: list[CellResult]
+) -> tuple[list[dict], dict[str, Path]]:
+    """The sweep's rows and its pages in OUT (sweep.csv, sweep.md, generalization.png, .json)."""
+    r = plan.request
+    meta = {
+        "scenario": r.scenario,
+        "key": plan.varied.key,
+        "values": list(plan.varied.values),
+        "episodes": r.episodes,
+        "seed": r.seed,
+        "policy": str(r.policy),
+        "gammas": list(r.gammas),
+        "nominal": r.nominal,
+        "overrides": list(r.overrides),
+        "command": r.command(out),
+    }
+    rows = result_rows(plan.entries, results, plan.varied.key)
+    return rows, write_outputs(out, rows, meta, r.policy)
 
 
 def build_sweep(

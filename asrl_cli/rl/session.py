@@ -21,6 +21,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from asrl_cli import outputs
+from asrl_cli.envs.contract import action_heads_of
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.rl.checkpoint import PolicyFileError, atomic_write_text, load_resume
 from asrl_cli.rl.trainer import TrainResult, train
@@ -88,6 +89,7 @@ def start(
     outputs.check_dir(root, RUN_SPACE_BYTES, "--runs", create=True)  # before the (slow) compile
     try:
         compiled = compile_file(scenario, overrides)
+        _check_learnable(compiled)
     except BaseException:
         if made:  # a refused scenario leaves no --runs directory behind
             with contextlib.suppress(OSError):
@@ -99,6 +101,23 @@ def start(
         atomic_write_text(compiled.loaded.text, run / RESOLVED)
         envs = ScenarioEnvs(run / RESOLVED)
         return train(envs, config, run, scenario_text=compiled.loaded.text, progress=progress)
+
+
+def _check_learnable(compiled) -> None:
+    """Refuse, before a run directory exists, a scenario that leaves a policy nothing to choose
+    (a fixed or OD-CBF gamma and a built-in ego controller: evaluate it instead)."""
+    env = env_from_compiled(compiled)
+    try:
+        heads = action_heads_of(env) or {}
+    finally:
+        env.close()
+    if sum(heads.values()) == 0:
+        raise ValueError(
+            f"{compiled.name} has nothing for a policy to learn: no action head (a built-in "
+            "controller drives the ego) and no gamma head (safety.class_k.gamma is not "
+            "adaptive). Set safety.class_k.gamma: adaptive, or give the ego an end-to-end "
+            f"nominal; to score it as it is, run `asrl eval --scenario {compiled.name}`"
+        )
 
 
 def resume(run: Path, total_steps: int | None = None, progress: bool = True) -> TrainResult:

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from asrl_cli.envs.contract import action_heads_of as contract_heads
 from asrl_cli.rl.algorithms import Algorithm, TrainContext, algorithm_class
 from asrl_cli.rl.algorithms.base import training_env
 from asrl_cli.rl.checkpoint import (
@@ -209,8 +210,8 @@ class TrainResult:
 
 
 def action_heads_of(env: gym.Env) -> dict[str, int]:
-    """``env.unwrapped.action_heads`` (ordered ``{"action": n_a, "gamma": n_g}``), or all dims
-    as ``"action"`` if absent; checked against the 1-D ``[-1, 1]`` Box action space."""
+    """The env's declared heads (`envs.contract.action_heads_of`: ordered ``{"action": n_a,
+    "gamma": n_g}``), or all dims as ``"action"``; checked against the 1-D ``[-1, 1]`` Box."""
     space = env.action_space
     if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
         raise ValueError(f"ASRL needs a flat Box action space, got {space}")
@@ -219,13 +220,12 @@ def action_heads_of(env: gym.Env) -> dict[str, int]:
             f"ASRL envs take actions in [-1, 1] (the env maps them); got low={space.low}, "
             f"high={space.high}"
         )
-    heads = getattr(env.unwrapped, "action_heads", None)
-    if heads is None:
+    heads = contract_heads(env)
+    if heads is None:  # declares none: its whole action is one head
         return {"action": int(space.shape[0])}
-    heads = {str(k): int(v) for k, v in dict(heads).items()}
     if sum(heads.values()) != space.shape[0]:
         raise ValueError(
-            f"env.unwrapped.action_heads {heads} sums to {sum(heads.values())}, but the action "
+            f"the env's action_heads {heads} sums to {sum(heads.values())}, but the action "
             f"space has {space.shape[0]} dims"
         )
     return heads

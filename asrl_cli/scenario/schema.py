@@ -9,7 +9,7 @@ an upper bound from `limits`, quoted in its description.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -220,6 +220,10 @@ class NavigationWorld(Strict):
     """The paper's multi-robot navigation plane (reference notes section 2)."""
 
     kind: Literal["navigation"]
+    # The world's side of the scenario's checks: its agents block and its rewards (the first
+    # is the default), so the validator reads them instead of branching on the kind.
+    agents_are: ClassVar[str] = "ego and others"
+    reward_kinds: ClassVar[tuple[str, ...]] = ("progress",)
     arena_m: float = Field(
         30.0, gt=0, description="Starts and goals lie on the border of [0, arena_m]^2 (notes 2.2)."
     )
@@ -349,6 +353,8 @@ class RacingWorld(Strict):
     step (exact on arcs); the shipped car model and wall barriers use them."""
 
     kind: Literal["racing"]
+    agents_are: ClassVar[str] = "ego and opponents"
+    reward_kinds: ClassVar[tuple[str, ...]] = ("relative_progress", "dense_progress", "win_lose")
     track: str | TrackChoice = Field(
         description="Track file (relative to the scenario) or shipped name; or "
         "`{choice: [a, b, ...], weights: [...]}` to draw one per episode (seeded by the "
@@ -544,6 +550,7 @@ class OtherRobots(Agent):
 class Agents(Strict):
     """Navigation: the ego and the other robots."""
 
+    world_kind: ClassVar[str] = "navigation"
     ego: Agent = Field(description="The agent driven by the policy.")
     others: OtherRobots = Field(description="The other robots (count from world.n_agents - 1).")
 
@@ -610,6 +617,7 @@ class Opponents(Strict):
 class RacingAgents(Strict):
     """Racing: the ego and its opponents."""
 
+    world_kind: ClassVar[str] = "racing"
     ego: RacingEgo
     opponents: Opponents
 
@@ -871,13 +879,13 @@ class Scenario(Strict):
 
     @model_validator(mode="after")
     def _agents_fit_world(self) -> Scenario:
-        racing = self.world.kind == "racing"
-        if racing != isinstance(self.agents, RacingAgents):
-            want = "ego and opponents" if racing else "ego and others"
-            raise ValueError(f"a {self.world.kind} world has agents: {want}")
+        world = self.world
+        if self.agents.world_kind != world.kind:
+            raise ValueError(f"a {world.kind} world has agents: {world.agents_are}")
         if self.reward.kind is None:
-            self.reward.kind = "relative_progress" if racing else "progress"
-        if racing == (self.reward.kind == "progress"):
-            allowed = "relative_progress, dense_progress or win_lose" if racing else "progress"
-            raise ValueError(f"reward.kind for a {self.world.kind} world: {allowed}")
+            self.reward.kind = world.reward_kinds[0]
+        if self.reward.kind not in world.reward_kinds:
+            *first, last = world.reward_kinds
+            allowed = f"{', '.join(first)} or {last}" if first else last
+            raise ValueError(f"reward.kind for a {world.kind} world: {allowed}")
         return self
