@@ -1,4 +1,5 @@
-"""The racing wall barriers per track, before and after the track_s context (run by hand):
+"""The racing wall barriers per track, before and after the track_s context and the walls'
+robust margin (run by hand):
 `nice -n 10 python benchmarks/wall_violations_per_track.py [--steps 5000] [--tracks all]
 [--before 6d623ad^] [--after HEAD] [--out docs/results/wall_barriers] [--rewrite]`.
 
@@ -14,7 +15,7 @@ PYTHONPATH of a child process:
 - ``before``: `--before`, the wall rows with the track heading and widths frozen over a control
   step (the parent of 6d623ad, which added the track_s context);
 - ``after``: `--after`, this branch's HEAD by default (committed code only, so edits made while
-  it runs do not leak in).
+  it runs do not leak in): the track_s context, and the walls' `robust_margin` of 1 mm.
 
 Both children run the same measuring code (this file, `--measure`) on the same track files
 (written by the after code's import), so the only difference is the code under test.
@@ -184,13 +185,15 @@ def write_outputs(out: Path, rows: list[dict], meta: dict) -> None:
     pct = lambda x: f"{100 * x:.1f} %"  # noqa: E731
     pair = lambda b, a, key, fmt=pct: f"{fmt(b[key])} → {fmt(a[key])}"  # noqa: E731
     lines = [
-        "# Wall barriers per track, before and after the track_s context (issue 11, part 4)",
+        "# Wall barriers per track, before and after the track_s context and the walls' robust"
+        " margin (issue 11, part 4)",
         "",
         f"Built-in controller, S-CBF gamma 0.5 (racing_2opp `--gamma 0.5`), **{meta['steps']} RL"
         " steps per track and code version** (episode k reset with seed k), before → after."
         f" Before: `{meta['commits']['before'][:12]}` (wall rows with the track heading and"
         f" widths frozen over the step); after: `{meta['commits']['after'][:12]}` (the track_s"
-        " context). The shares count RL steps ending with a wall row h below 0 (below -1 µm,"
+        " context, and `robust_margin: 0.001` on the wall rows). The shares count RL steps"
+        " ending with a wall row h below 0 (below -1 µm,"
         " the filter's row tolerance; below -1 mm) **among the RL steps whose QPs were all"
         ' feasible without slack** (`info["qp_infeasible"] == 0`; the issue\'s goal: h < 0 on'
         " at most 2 %); *worst h*: the most negative wall h of those steps, m; *all steps*: h < 0"
@@ -242,16 +245,22 @@ def reading(rows: list[dict]) -> list[str]:
         f"Reading. The goal, h < 0 on at most 2 % of the slack-free RL steps, holds on"
         f" {met['before']} of {n} tracks before and {met['after']} of {n} after: after, h < 0"
         f" on {100 * low:.1f} to {100 * share('after', 'wall_h_below_0_slack_free'):.1f} %"
-        f" (before: up to {100 * share('before', 'wall_h_below_0_slack_free'):.1f} %). What"
-        " stays below 0 is h riding at 0, where the raceline meets the wall rows' margin, missed"
-        " by a hair: below -1 µm on at most"
-        f" {100 * share('after', 'wall_h_below_1um_slack_free'):.1f} %, below -1 mm on at most"
-        f" {100 * share('after', 'wall_h_below_1mm_slack_free'):.1f} % of the slack-free steps"
-        f" (before: up to {100 * share('before', 'wall_h_below_1mm_slack_free'):.1f} %), and the"
-        f" worst wall h is {worst['after']['wall_h_worst_slack_free']:.2g} m"
+        f" (before: up to {100 * share('before', 'wall_h_below_0_slack_free'):.1f} %); below"
+        f" -1 mm on at most {100 * share('after', 'wall_h_below_1mm_slack_free'):.1f} % (before:"
+        f" up to {100 * share('before', 'wall_h_below_1mm_slack_free'):.1f} %), and the worst"
+        f" wall h is {worst['after']['wall_h_worst_slack_free']:.2g} m"
         f" ({worst['after']['track']}) against"
         f" {worst['before']['wall_h_worst_slack_free']:.2g} m before"
         f" ({worst['before']['track']}).",
+        "",
+        "Why. The frozen heading missed the next step's h by ~kappa v dt on curves. The track_s"
+        " context makes the one-step prediction exact on arcs (tests/test_wall_prediction.py);"
+        " what it still misses is sub-millimetre (the Frenet state is re-projected once per"
+        " control step, the SQP accepts rows within 1e-6), but it counted on 9.8 to 28.2 % of"
+        " the slack-free steps (commit 915068032a25, this table's earlier version in git"
+        " history), because h rides at 0 wherever the raceline meets the walls' margin. The"
+        " walls' robust_margin (1 mm: the condition h(x+) - (1 - gamma) h(x) >= 0.001) absorbs"
+        " a miss up to that size.",
     ]
 
 
