@@ -140,7 +140,7 @@ SHARED = ROOT.parent / "shared"
 
 def _racing_section() -> str:
     text = (DOCS / "tutorial.md").read_text()
-    return text[text.index("## 6. Racing on a real circuit") :]
+    return text[text.index("## 10. Racing on a real circuit") :]
 
 
 def _yaml_block(section: str, first_line: str) -> str:
