@@ -189,3 +189,14 @@ def test_malicious_policy_file_is_refused(tmp_path):
     assert result.exit_code == 2
     assert not marker.exists()
     assert "Traceback" not in result.output
+
+
+def test_a_scenario_with_nothing_to_learn_is_refused_before_any_run_directory(tmp_path):
+    """plaza_fixed: a fixed gamma and the built-in MPC leave a policy no head; training it is
+    refused with what to change, and no half-written run is left behind."""
+    runs = tmp_path / "runs"
+    result = runner.invoke(app, ["train", "plaza_fixed", "--steps", "64", "--runs", str(runs)])
+    assert result.exit_code == 2
+    assert "nothing for a policy to learn" in result.output
+    assert "asrl eval --scenario plaza_fixed" in result.output
+    assert "Traceback" not in result.output and not runs.exists()
