@@ -36,6 +36,11 @@ mkdir -p "$OUT/tracks"
     --set world.track="$OUT/tracks/General1.yaml" \
     --policy policies/racing_2opp_lattice.pt --workers "$WORKERS" --out "$OUT/grid_race_general1"
 
+# Beyond the paper (issue 12): the scenario family written in YAML only, its gamma grid next
+# to its adaptive policy.
+"$ASRL" grid plaza --gammas 10 --episodes 100 \
+    --policy policies/plaza.pt --workers "$WORKERS" --out "$OUT/grid_plaza"
+
 # Generalisation of the end-to-end racing policy (trained with 2 pure-pursuit opponents):
 # opponent count 1..10 in 60 s races from the back of the grid (paper figure: mean rank).
 "$ASRL" sweep --policy policies/racing_2opp.pt --scenario racing_nopp \
@@ -49,6 +54,7 @@ for scenario in racing_2opp unseen_ftg unseen_lattice; do
         --episodes 30 --workers "$WORKERS" --out "$OUT/gen_speed_$scenario"
 done
 
-"$ASRL" report "$OUT"/grid_nav "$OUT"/grid_race "$OUT"/grid_race_general1 "$OUT"/gen_count \
+"$ASRL" report "$OUT"/grid_nav "$OUT"/grid_race "$OUT"/grid_race_general1 "$OUT"/grid_plaza \
+    "$OUT"/gen_count \
     "$OUT"/gen_speed_* \
     ${RUNS:-} --out report/
