@@ -65,7 +65,7 @@ safety:
     # misses is sub-millimetre (the Frenet state is re-projected once per control step, the
     # SQP accepts rows within 1e-6) and it counts because h rides at 0 where the raceline
     # meets the margin: robust_margin 1 mm absorbs it (h < 0 on 9.8-28 % of the slack-free
-    # RL steps without it, at most 2 % with it: docs/results/wall_barriers).
+    # RL steps without it, at most 0.035 % with it on every circuit: docs/results/wall_barriers).
     - name: wall_left
       where:
         heading: "track_heading + track_curvature * (ego.s - track_s)"
