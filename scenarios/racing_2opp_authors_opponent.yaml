@@ -29,6 +29,7 @@ safety:
       params: {a_lat: 1.0, margin: 0.35, width_left: 1.0, width_left_rate: 0.0,
                track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
+      robust_margin: 0.001
     - name: wall_right
       where:
         heading: "track_heading + track_curvature * (ego.s - track_s)"
@@ -38,6 +39,7 @@ safety:
       params: {a_lat: 1.0, margin: 0.35, width_right: 1.0, width_right_rate: 0.0,
                track_heading: 0.0, track_curvature: 0.0, track_s: 0.0}
       gamma: walls
+      robust_margin: 0.001
     - name: opponent
       for_each: other
       where:
