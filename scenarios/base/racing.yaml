@@ -9,13 +9,14 @@
 # opponent is within 60 deg of the heading (9.51 cos 60 = 4.76). The authors' code assumes
 # d = 1 - v/8 <= 1 m/s^2 instead (racing_2opp_authors_opponent: h = r - min(r_dot, 0)^2 /
 # (2 (1 - v/8)) - 0.78), a tenth of what the car can brake. S-CBF, built-in controller, 100
-# seeded episodes (asrl eval --scenario S --gamma G --episodes 100 --seed 0), collision rate
-# (wall / opponent) and win rate:
-#   gamma 0.1: paper form 0.72 (0.67 / 0.05), wins 0.27;  authors' form 0.84 (0.82 / 0.02), 0.15
-#   gamma 0.5: paper form 0.20 (0.04 / 0.16), wins 0.79;  authors' form 0.15 (0.02 / 0.13), 0.80
-#   gamma 0.9: paper form 0.24 (0.01 / 0.23), wins 0.75;  authors' form 0.13 (0.00 / 0.13), 0.82
-# Neither dominates (mean over the three: 0.39 vs 0.37): the authors' margin cuts opponent
-# contacts at every gamma, but at gamma 0.1 its rows crowd the ego into the walls. The paper's
+# seeded episodes (asrl eval --scenario S --gamma G --episodes 100 --seed 0, code of 23ad2c3:
+# track_s walls with the 1 mm robust margin), collision rate (wall / opponent) and win rate:
+#   gamma 0.1: paper form 0.13 (0.00 / 0.13), wins 0.85;  authors' form 0.26 (0.03 / 0.23), 0.67
+#   gamma 0.5: paper form 0.28 (0.06 / 0.22), wins 0.69;  authors' form 0.17 (0.01 / 0.16), 0.75
+#   gamma 0.9: paper form 0.24 (0.01 / 0.23), wins 0.73;  authors' form 0.18 (0.00 / 0.18), 0.74
+# Neither dominates (mean over the three: 0.22 vs 0.20): the authors' margin cuts opponent
+# contacts at gamma 0.5 and 0.9, but at gamma 0.1 it has more of them and crowds the ego into
+# the walls. The paper's
 # form stays: it is the paper's equation and its braking is one the car has. (Its remaining
 # opponent contacts cannot come from braking the car lacks; one candidate, not measured here:
 # opponents are predicted at constant velocity while they slow for corners.) Walls: the paper writes the lateral
