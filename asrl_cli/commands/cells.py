@@ -97,16 +97,13 @@ def grid(
         scenario, gammas, gamma_range, tuple(vary or ()), episodes, seed, policy, nominal,
         tuple(set_ or ()),
     )  # fmt: skip
-    with _claim_cells(out, "grid", episodes, record) as target:
-        plan = grid_lib.plan_grid(request)
-        _begin_cells(target, plan.cells)
-        results = _run_cells_with_progress(
-            lambda bar: grid_lib.run_grid(plan.entries, out, workers, bar, record, backend), out
-        )
-        rows, paths = grid_lib.finish_grid(out, plan, results)
-        target.finish()
+    _, rows = _run_planned(
+        out, "grid", episodes, record,
+        lambda: grid_lib.plan_grid(request),
+        lambda entries, bar: grid_lib.run_grid(entries, out, workers, bar, record, backend),
+        grid_lib.finish_grid,
+    )  # fmt: skip
     _print_grid(scenario, rows)
-    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
 @user_errors
@@ -138,16 +135,26 @@ def sweep(
         policy, scenario, vary, episodes, seed, tuple(gamma or ()), nominal, tuple(set_ or ())
     )
     sweep_lib.check_gammas(request.gammas)  # before OUT is touched
-    with _claim_cells(out, "sweep", episodes, record) as target:
-        plan = sweep_lib.plan_sweep(request)
-        _begin_cells(target, plan.cells)
-        results = _run_cells_with_progress(
-            lambda bar: sweep_lib.run_sweep(plan.entries, out, workers, bar, record, backend), out
-        )
-        rows, paths = sweep_lib.finish_sweep(out, plan, results)
-        target.finish()
+    plan, rows = _run_planned(
+        out, "sweep", episodes, record,
+        lambda: sweep_lib.plan_sweep(request),
+        lambda entries, bar: sweep_lib.run_sweep(entries, out, workers, bar, record, backend),
+        sweep_lib.finish_sweep,
+    )  # fmt: skip
     _print_sweep(plan.varied.key, scenario, rows)
+
+
+def _run_planned(out: Path, name: str, episodes: int, record: int, plan, run, finish):
+    """A grid's or sweep's life: hold OUT, plan its cells (a bad request leaves OUT untouched),
+    run the missing ones under a progress bar, write its pages. Returns (plan, rows)."""
+    with _claim_cells(out, name, episodes, record) as target:
+        planned = plan()
+        _begin_cells(target, planned.cells)
+        results = _run_cells_with_progress(lambda bar: run(planned.entries, bar), out)
+        rows, paths = finish(out, planned, results)
+        target.finish()
     console.print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return planned, rows
 
 
 def _print_grid(scenario: str, rows: list[dict]) -> None:
