@@ -24,16 +24,13 @@ WORKERS="${WORKERS:-2}"
     --vary agents.opponents.behaviour.speed_scale=0.5,0.6,0.7 --episodes 100 \
     --policy policies/racing_2opp_lattice.pt --workers "$WORKERS" --out "$OUT/grid_race"
 
-# The same racing ablation on the paper's own track, General1 (issue 11), imported at run time
-# from the authors' files beside the repository (the data stays out of it; TRACKS points
-# elsewhere), with their raceline.
-TRACKS="${TRACKS:-../shared/tracks}"
-mkdir -p "$OUT/tracks"
-"$ASRL" track import "$TRACKS/asrl_paper/General1/General1_centerline.csv" \
-    --raceline "$TRACKS/asrl_paper/General1/General1_raceline.csv" --out "$OUT/tracks/General1.yaml"
+# The same racing ablation on the paper's own track, General1 (issue 11), with the authors'
+# raceline. The committed track file only names the authors' files in ../shared/tracks beside
+# the repository and imports them when read, so the data stays out of the repository (with the
+# data elsewhere, `asrl track import` it and pass that file instead).
 "$ASRL" grid racing_2opp_lattice --gammas 10 \
     --vary agents.opponents.behaviour.speed_scale=0.5,0.6,0.7 --episodes 100 \
-    --set world.track="$OUT/tracks/General1.yaml" \
+    --set world.track=docs/results/grid_race_general1/General1.yaml \
     --policy policies/racing_2opp_lattice.pt --workers "$WORKERS" --out "$OUT/grid_race_general1"
 
 # Beyond the paper (issue 12): the scenario family written in YAML only, its gamma grid next
