@@ -3,6 +3,7 @@ on every circuit of `../shared/tracks` beside the repository, at F1TENTH scale.
 
     nice -n 10 python scripts/generalisation_circuits.py [--policy policies/racing_2opp.pt]
         [--episodes 100] [--seed 0] [--workers 2] [--out docs/results/circuits]
+        [--circuits f1tenth/IMS,asrl_paper/General1,...]
 
 The paper trains and tests on one track. This races the policy (trained on `general`) and the
 fixed-gamma S-CBF baseline on each circuit the repository never saw: the F1TENTH ones and the
@@ -104,8 +105,9 @@ def summary_markdown(rows: list[dict], names: dict[str, str], meta: dict) -> str
     lines = [
         "# Generalisation across circuits (issue 11, beyond the paper)",
         "",
-        f"The policy `{meta['policy']}` (trained on `general`) and S-CBF γ={GAMMA:g} (built-in"
-        f" controller) on every circuit of `../shared/tracks` at F1TENTH scale (TUM circuits at"
+        f"The policy `{meta['policy']}` (trained on {meta['trained_on']}) and S-CBF"
+        f" γ={GAMMA:g} (built-in controller) on {meta['which']} of `../shared/tracks` at"
+        " F1TENTH scale (TUM circuits at"
         f" 0.2), scenario `{meta['scenario']}`; {meta['episodes']} episodes per circuit and"
         f" controller on the same seeds (seed {meta['seed']}). Outcomes (one per episode, they"
         " sum to 1): won (over the line first), finished not first, crashed into a car or a wall,"
@@ -220,9 +222,22 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="docs/results/circuits")
+    parser.add_argument(
+        "--trained-on", default="`general`", help="the policy's training tracks, for the table"
+    )
+    parser.add_argument(
+        "--circuits", default="", help="only these labels, comma-separated (e.g. f1tenth/IMS)"
+    )
     args = parser.parse_args()
     os.chdir(ROOT)  # relative paths (policy, out) are the checkout's
     circuits = find_circuits(SHARED)
+    if args.circuits:
+        wanted = [label.strip() for label in args.circuits.split(",") if label.strip()]
+        unknown = sorted(set(wanted) - {c.label for c in circuits})
+        if unknown:
+            known = ", ".join(c.label for c in circuits)
+            raise SystemExit(f"no circuit {', '.join(unknown)} below {SHARED} (there: {known})")
+        circuits = [c for c in circuits if c.label in wanted]
     if not circuits:
         raise SystemExit(f"no circuits below {SHARED}")
     folder = Path(args.out) / "tracks"
@@ -238,6 +253,8 @@ def main() -> None:
         "scenario": args.scenario,
         "episodes": args.episodes,
         "seed": args.seed,
+        "trained_on": args.trained_on,
+        "which": "the chosen circuits" if args.circuits else "every circuit",
         "sweep_command": shlex.join(command),
         "script_command": shlex.join(
             ["nice", "-n", "10", "python", "scripts/generalisation_circuits.py", *sys.argv[1:]]

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import pytest
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -593,3 +594,33 @@ def test_bad_input_only_ever_raises_scenario_error(
         assert all(str(p) for p in exc.problems)
     else:
         assert load_document(write(tmp_path, "again.yaml", doc.text)).data == doc.data
+
+
+def test_a_reward_or_agents_block_of_another_world_is_reported_where_it_is_written(
+    tmp_path: Path,
+) -> None:
+    from asrl_cli.scenario.registry import load_scenario
+
+    shipped = Path(__file__).resolve().parents[1] / "scenarios"
+    reward = write(
+        tmp_path,
+        "reward.yaml",
+        f"asrl: 1\nextends: {shipped / 'racing_2opp.yaml'}\nname: r\nreward:\n  kind: progress\n",
+    )
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(reward)
+    (problem,) = info.value.problems
+    assert at(problem) == (5, 3)
+    assert "racing world" in problem.message and "relative_progress" in problem.message
+
+    # The racing scenario, whole, with navigation's agents (and their dynamics) in its place.
+    racing = load_document(shipped / "racing_2opp.yaml").data
+    navigation = load_document(shipped / "navigation.yaml").data
+    mixed = {**racing, "agents": navigation["agents"]}
+    mixed["dynamics"] = {**racing["dynamics"], **navigation["dynamics"]}
+    text = yaml.safe_dump(mixed, sort_keys=False)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, "agents.yaml", text))
+    (problem,) = info.value.problems
+    assert at(problem)[0] == text.splitlines().index("agents:") + 2
+    assert "a racing world has agents: ego and opponents" in problem.message

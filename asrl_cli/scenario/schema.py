@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Annotated, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from asrl_cli.scenario import limits
 from asrl_cli.scenario.training import TrainConfig
@@ -872,20 +872,34 @@ class Scenario(Strict):
     agents: Agents | RacingAgents
     safety: Safety
     observation: Observation = Field(default_factory=Observation)
-    reward: Reward = Field(default_factory=Reward)
+    reward: Reward = Field(default_factory=Reward, validate_default=True)
     training: TrainConfig = Field(
         default_factory=TrainConfig, description="Hyperparameters of `asrl train` (paper values)."
     )
 
-    @model_validator(mode="after")
-    def _agents_fit_world(self) -> Scenario:
-        world = self.world
-        if self.agents.world_kind != world.kind:
+    # Field validators, not one model validator, so that a mismatch is reported where it is
+    # written (the agents or reward block), not at the document's first line. `world` is
+    # declared before both, so it is in info.data when it validated.
+    @field_validator("agents")
+    @classmethod
+    def _agents_fit_world(
+        cls, agents: Agents | RacingAgents, info: ValidationInfo
+    ) -> Agents | RacingAgents:
+        world = info.data.get("world")
+        if world is not None and agents.world_kind != world.kind:
             raise ValueError(f"a {world.kind} world has agents: {world.agents_are}")
-        if self.reward.kind is None:
-            self.reward.kind = world.reward_kinds[0]
-        if self.reward.kind not in world.reward_kinds:
+        return agents
+
+    @field_validator("reward")
+    @classmethod
+    def _reward_fits_world(cls, reward: Reward, info: ValidationInfo) -> Reward:
+        world = info.data.get("world")
+        if world is None:
+            return reward
+        if reward.kind is None:
+            return reward.model_copy(update={"kind": world.reward_kinds[0]})
+        if reward.kind not in world.reward_kinds:
             *first, last = world.reward_kinds
             allowed = f"{', '.join(first)} or {last}" if first else last
-            raise ValueError(f"reward.kind for a {world.kind} world: {allowed}")
-        return self
+            raise ValueError(f"kind for a {world.kind} world: {allowed}, got {reward.kind!r}")
+        return reward
