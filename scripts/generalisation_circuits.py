@@ -112,7 +112,7 @@ def summary_markdown(rows: list[dict], names: dict[str, str], meta: dict) -> str
         f" controller on the same seeds (seed {meta['seed']}). Outcomes (one per episode, they"
         " sum to 1): won (over the line first), finished not first, crashed into a car or a wall,"
         " timed out; *win (paper)*: first at the end, also when time ran out; *rank*: mean final"
-        " rank among the 3 cars.",
+        " rank among the 3 cars." + meta["against"],
         "",
         "| circuit | controller | won | finished, not first | crashed (car / wall) | timed out"
         " | win (paper) | rank |",
@@ -214,6 +214,39 @@ def figure(rows: list[dict], names: dict[str, str], path: Path) -> None:
     plt.close(fig)
 
 
+def against_argument(text: str) -> tuple[str, Path]:
+    label, sep, folder = text.rpartition("=")
+    if not sep or not label or not (Path(folder) / "sweep.csv").is_file():
+        raise argparse.ArgumentTypeError(f"want LABEL=DIR with DIR/sweep.csv, got {text!r}")
+    return label, Path(folder)
+
+
+def fixed_gamma_rows(rows: list[dict]) -> dict[tuple[str, str], tuple]:
+    """(track, controller) -> what identifies the episodes of every S-CBF row."""
+    return {
+        (str(r["value"]), r["controller"]): (r["episodes"], r["seed"], r["mean_return"])
+        for r in rows
+        if r["controller"] != "adaptive"
+    }
+
+
+def with_other_policy(rows: list[dict], label: str, folder: Path, own: str) -> list[dict]:
+    """This table's rows with its policy named `own`, plus the policy rows of another table
+    named `label`. Both must have raced the same episodes (same scenario, seeds and count give
+    the same S-CBF rows) on every circuit of this one: otherwise it is an error."""
+    theirs = read_csv(folder / "sweep.csv")
+    values = {str(r["value"]) for r in rows}
+    other = [r for r in theirs if r["controller"] == "adaptive" and str(r["value"]) in values]
+    missing = values - {str(r["value"]) for r in other}
+    if missing:
+        raise SystemExit(f"{folder}/sweep.csv has no policy row for {', '.join(sorted(missing))}")
+    their_fixed = fixed_gamma_rows(theirs)
+    if any(their_fixed.get(key) != same for key, same in fixed_gamma_rows(rows).items()):
+        raise SystemExit(f"{folder}/sweep.csv: its S-CBF rows differ, so not the same episodes")
+    renamed = [{**r, "controller": own} if r["controller"] == "adaptive" else r for r in rows]
+    return renamed + [{**r, "controller": label} for r in other]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", default="policies/racing_2opp.pt")
@@ -224,6 +257,21 @@ def main() -> None:
     parser.add_argument("--out", default="docs/results/circuits")
     parser.add_argument(
         "--trained-on", default="`general`", help="the policy's training tracks, for the table"
+    )
+    parser.add_argument(
+        "--tracks-dir",
+        default="",
+        help="where the circuits' track files go (default OUT/tracks); give another table's"
+        " to race the same files, as --against needs",
+    )
+    parser.add_argument(
+        "--against",
+        type=against_argument,
+        action="append",
+        default=[],
+        metavar="LABEL=DIR",
+        help="add the policy rows of another table (DIR/sweep.csv, the same track files) as"
+        " LABEL; this table's policy rows are then named by its policy file",
     )
     parser.add_argument(
         "--circuits", default="", help="only these labels, comma-separated (e.g. f1tenth/IMS)"
@@ -240,7 +288,7 @@ def main() -> None:
         circuits = [c for c in circuits if c.label in wanted]
     if not circuits:
         raise SystemExit(f"no circuits below {SHARED}")
-    folder = Path(args.out) / "tracks"
+    folder = Path(args.tracks_dir) if args.tracks_dir else Path(args.out) / "tracks"
     folder.mkdir(parents=True, exist_ok=True)
     tracks = [circuit_file(c, folder) for c in circuits]
     names = {shown(t): c.label for t, c in zip(tracks, circuits, strict=True)}
@@ -248,12 +296,20 @@ def main() -> None:
     print(shlex.join(command), flush=True)
     run_sweep(command)
     rows = read_csv(Path(args.out) / "sweep.csv")
+    for label, folder in args.against:
+        rows = with_other_policy(rows, label, folder, Path(args.policy).stem)
     meta = {
         "policy": args.policy,
         "scenario": args.scenario,
         "episodes": args.episodes,
         "seed": args.seed,
         "trained_on": args.trained_on,
+        "against": "".join(
+            f" Beside it, as `{label}`: the policy rows of"
+            f" [{folder}]({os.path.relpath(folder, args.out)}/summary.md) (the same track files,"
+            " episodes and seeds)."
+            for label, folder in args.against
+        ),
         "which": "the chosen circuits" if args.circuits else "every circuit",
         "sweep_command": shlex.join(command),
         "script_command": shlex.join(
