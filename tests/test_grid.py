@@ -373,3 +373,15 @@ def test_best_fixed_gamma_names_every_cell_of_a_tie():
     rows[2]["mean_length_steps"] = 19.0
     (table,) = summary_tables(rows, ["success_rate", "collision_rate"]).values()
     assert table[-1][0] == "best fixed γ: OD-CBF γ=0.4"
+
+
+def test_a_grid_with_overrides_names_them_in_its_title() -> None:
+    """Two grids of one scenario on different tracks (the racing ablation on `general` and on
+    General1) must not read alike: the title carries the --set overrides."""
+    from asrl_cli.evaluation.grid import summary_markdown
+
+    meta = {"gammas": [0.5], "episodes": 1, "seed": 0, "command": "asrl grid s", "scenario": "s"}
+    assert summary_markdown([], ["win_rate"], meta).splitlines()[0] == "# γ grid: s"
+    with_track = {**meta, "overrides": ["world.track=General1.yaml"]}
+    title = summary_markdown([], ["win_rate"], with_track).splitlines()[0]
+    assert title == "# γ grid: s (world.track=General1.yaml)"

@@ -277,8 +277,11 @@ def summary_tables(rows: list[dict], metrics: list[str]) -> dict[str, list[list[
 def summary_markdown(rows: list[dict], metrics: list[str], meta: dict[str, Any]) -> str:
     gammas = ", ".join(f"{g:g}" for g in meta["gammas"])
     policy = f" and the adaptive policy `{meta['policy']}`" if meta.get("policy") else ""
+    # The --set overrides name what sets this grid apart from another of the same scenario
+    # (the paper's ablation on `general` and on General1, say), so the title carries them.
+    overrides = f" ({', '.join(meta['overrides'])})" if meta.get("overrides") else ""
     lines = [
-        f"# γ grid: {meta['scenario']}",
+        f"# γ grid: {meta['scenario']}{overrides}",
         "",
         f"S-CBF and OD-CBF at γ ∈ {{{gammas}}}{policy}; {meta['episodes']} episodes per cell, "
         f"the same episode seeds in every cell (seed {meta['seed']}).",
