@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import json
 import pickle
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from asrl_cli.cli import app
+from asrl_cli.scenario.registry import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 runner = CliRunner()
 TINY = [
@@ -200,3 +204,33 @@ def test_a_scenario_with_nothing_to_learn_is_refused_before_any_run_directory(tm
     assert "nothing for a policy to learn" in result.output
     assert "asrl eval --scenario plaza_fixed" in result.output
     assert "Traceback" not in result.output and not runs.exists()
+
+
+def test_a_run_of_a_scenario_with_relative_paths_resumes_from_anywhere(tmp_path):
+    # A user's scenario names its track relative to itself. The run's scenario.yaml is a copy
+    # in another folder: it records the original's folder, so training, resume and a moved run
+    # all read the same track file.
+    (tmp_path / "tracks").mkdir()
+    (tmp_path / "tracks" / "loop.yaml").write_bytes((ROOT / "tracks" / "oval.yaml").read_bytes())
+    (tmp_path / "exp").mkdir()
+    scenario = tmp_path / "exp" / "my_race.yaml"
+    base = ROOT / "scenarios" / "racing_2opp.yaml"
+    scenario.write_text(
+        f"asrl: 1\nextends: {base}\nname: my_race\nworld:\n  track: ../tracks/loop.yaml\n"
+    )
+    runs = tmp_path / "runs"
+    args = ["train", str(scenario), "--steps", "128", "--runs", str(runs), "--no-progress"]
+    result = runner.invoke(app, [*args, *TINY])
+    assert result.exit_code == 0, result.output
+    (run,) = runs.iterdir()
+    copy = load_scenario(run / "scenario.yaml")
+    assert copy.base_dir == scenario.parent.resolve()
+    assert copy.episode_sha256 == load_scenario(scenario).episode_sha256  # the same episodes
+    moved = tmp_path / "elsewhere" / run.name
+    moved.parent.mkdir()
+    run.rename(moved)
+    result = runner.invoke(
+        app, ["train", "--resume", str(moved), "--steps", "256", "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output
+    assert len((moved / "progress.csv").read_text().strip().splitlines()) == 3

@@ -131,3 +131,21 @@ def test_ray_backend_trains_the_same_cell(tmp_path: Path) -> None:
         assert result.exit_code == 0, result.output
     run = Path("navigation_e2e_nofilter") / "ppo_lag" / "s0"
     assert _values(local / run) == _values(ray_out / run)
+
+
+def test_a_cell_copied_to_another_checkout_is_the_same_scenario(tmp_path: Path) -> None:
+    # Cells are carried between checkouts (docs/results/baselines): the folder a cell's
+    # scenario.yaml names for its files may differ, its scenario may not.
+    from asrl_cli.rl.train_grid import _check_same_scenario
+    from asrl_cli.scenario.registry import load_scenario
+
+    loaded = load_scenario("navigation_e2e_nofilter")
+    moved = loaded.standalone_text().replace(str(loaded.base_dir.resolve()), "/another/checkout")
+    assert moved != loaded.standalone_text()
+    (tmp_path / "scenario.yaml").write_text(moved)
+    _check_same_scenario(tmp_path, loaded)
+    (tmp_path / "scenario.yaml").write_text(
+        moved.replace("name: navigation_e2e_nofilter", "name: other")
+    )
+    with pytest.raises(ValueError, match="another scenario text"):
+        _check_same_scenario(tmp_path, load_scenario("navigation_e2e_nofilter"))

@@ -2,7 +2,8 @@
 
 `asrl train` is this module plus option parsing. A run directory is named
 `runs/<scenario>-<YYYYmmdd-HHMM>-s<seed>/` and holds the resolved scenario (`scenario.yaml`,
-all `extends` and `--set` applied), so `--resume DIR` needs nothing else.
+all `extends` and `--set` applied, `files_relative_to` naming the original's folder so its
+relative track and model paths still resolve), so `--resume DIR` needs nothing else.
 
 A run directory is held (`asrl_cli.outputs.claim_dir`) while it trains: a second `--resume`
 of the same run is refused. Training that stops early -- Ctrl-C, or a checkpoint that cannot
@@ -98,9 +99,10 @@ def start(
     config: TrainConfig = compiled.spec.training
     run = new_run_dir(root, compiled.name, config.seed)
     with _held(run):
-        atomic_write_text(compiled.loaded.text, run / RESOLVED)
+        atomic_write_text(compiled.loaded.standalone_text(), run / RESOLVED)
         envs = ScenarioEnvs(run / RESOLVED)
-        return train(envs, config, run, scenario_text=compiled.loaded.text, progress=progress)
+        text = compiled.loaded.record_text
+        return train(envs, config, run, scenario_text=text, progress=progress)
 
 
 def _check_learnable(compiled) -> None:
@@ -132,7 +134,12 @@ def resume(run: Path, total_steps: int | None = None, progress: bool = True) -> 
     envs = ScenarioEnvs(resolved)
     with _held(run):
         return train(
-            envs, config, run, scenario_text=compiled.loaded.text, resume=True, progress=progress
+            envs,
+            config,
+            run,
+            scenario_text=compiled.loaded.record_text,
+            resume=True,
+            progress=progress,
         )
 
 

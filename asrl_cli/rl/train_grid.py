@@ -26,10 +26,13 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from asrl_cli.child_process import die_with_parent
 from asrl_cli.rl.checkpoint import atomic_write_text
+
+if TYPE_CHECKING:
+    from asrl_cli.scenario.registry import LoadedScenario
 
 DONE = "done.json"
 
@@ -93,9 +96,9 @@ def _run_cell(cell: TrainCell, run: Path) -> None:
         return
     compiled = compile_file(cell.scenario, cell.all_overrides())
     resolved = run / session.RESOLVED
-    _check_same_scenario(run, compiled.loaded.text)
+    _check_same_scenario(run, compiled.loaded)
     run.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(compiled.loaded.text, resolved)
+    atomic_write_text(compiled.loaded.standalone_text(), resolved)
     resume = (run / "checkpoints" / "resume.pt").is_file()
     config = None if resume else compiled.spec.training
     if not resume and (run / "config.json").exists():
@@ -104,7 +107,7 @@ def _run_cell(cell: TrainCell, run: Path) -> None:
         session.ScenarioEnvs(resolved),
         config,
         run,
-        scenario_text=compiled.loaded.text,
+        scenario_text=compiled.loaded.record_text,
         resume=resume,
         progress=False,
     )
@@ -182,7 +185,7 @@ def run_train_grid(
     for cell in cells:  # every scenario and override checked before anything runs
         loaded = load_scenario(cell.scenario, cell.all_overrides())
         run = cell_run_dir(out, cell, loaded.spec.name)
-        _check_same_scenario(run, loaded.text)
+        _check_same_scenario(run, loaded)
         dirs.append(run)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(
@@ -267,12 +270,18 @@ def _run_pool(cells, dirs, todo, workers, finished) -> None:
     pool.shutdown(wait=True)
 
 
-def _check_same_scenario(run: Path, text: str) -> None:
-    """Refuse a cell directory that holds a run of another scenario text."""
+def _check_same_scenario(run: Path, loaded: LoadedScenario) -> None:
+    """Refuse a cell directory that holds a run of another scenario text (where the files sit,
+    `files_relative_to`, does not count: a grid copied to another checkout resumes)."""
     from asrl_cli.rl.session import RESOLVED
+    from asrl_cli.scenario.loader import dump_scenario, load_document
+    from asrl_cli.scenario.registry import without_folder
 
     resolved = run / RESOLVED
-    if resolved.is_file() and resolved.read_text() != text:
+    if not resolved.is_file():
+        return
+    held = dump_scenario(without_folder(load_document(resolved).data))
+    if held != loaded.record_text:
         raise ValueError(
             f"{run} holds a run of another scenario text (other --set overrides or an edited "
             "scenario); give train-grid another --out or remove that directory"

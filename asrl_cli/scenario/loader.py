@@ -619,7 +619,7 @@ def apply_override(data: dict, marks: Marks, override: str) -> None:
     _apply(data, marks, _parse_override(override))
 
 
-def _dump(data: Any) -> str:
+def dump_scenario(data: Any) -> str:
     """A canonical YAML rendering of the resolved scenario (what actually ran)."""
     yaml = YAML(typ="rt")
     yaml.default_flow_style = False
@@ -666,7 +666,7 @@ def load_document(
                 loader.problems.extend(exc.problems)
     raise_problems(loader.problems)
     assert data is not None
-    return Document(data=data, marks=marks, files=loader.files, text=_dump(data))
+    return Document(data=data, marks=marks, files=loader.files, text=dump_scenario(data))
 
 
 # --------------------------------------------------------------------------- validation

@@ -9,10 +9,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from asrl_cli.scenario.errors import Problem, ScenarioError, SourcePos
-from asrl_cli.scenario.loader import Document, Marks, load_document, validate
+from asrl_cli.scenario.loader import Document, Marks, dump_scenario, load_document, validate
 from asrl_cli.scenario.schema import DSL_VERSION, Scenario
 
 _PACKAGE = Path(__file__).resolve().parents[1]
+FOLDER_KEY = "files_relative_to"
+
+
+def without_folder(data: dict) -> dict:
+    """Scenario data without `files_relative_to` (where files are, not what runs)."""
+    return {k: v for k, v in data.items() if k != FOLDER_KEY}
 
 
 def shipped_dir(kind: str) -> Path:
@@ -68,11 +74,32 @@ class LoadedScenario:
         return hashlib.sha256(self.doc.text.encode()).hexdigest()
 
     @property
+    def base_dir(self) -> Path:
+        """The folder relative file paths of the scenario (tracks, model files) point from."""
+        folder = self.spec.files_relative_to
+        return self.path.parent if folder is None else self.path.parent / folder
+
+    def standalone_text(self) -> str:
+        """The resolved text with `files_relative_to` set to this scenario's folder, so that a
+        copy anywhere else (a run's scenario.yaml) reads the same track and model files."""
+        data = without_folder(self.doc.data)
+        at = list(data).index("name") + 1 if "name" in data else 0
+        items = list(data.items())
+        items.insert(at, (FOLDER_KEY, str(self.base_dir.resolve())))
+        return dump_scenario(dict(items))
+
+    @property
+    def record_text(self) -> str:
+        """The resolved text without `files_relative_to`: the same for a scenario and its
+        standalone copy, wherever they sit (what a run records and compares on resume)."""
+        return dump_scenario(without_folder(self.doc.data))
+
+    @property
     def episode_sha256(self) -> str:
         """sha256 of what decides an episode: the validated scenario without its `training:`
         block (no training key changes an episode), in a canonical form, so comments, key
         order and spelled-out defaults do not count either. Cached results key on it."""
-        data = self.spec.model_dump(mode="json", exclude={"training"})
+        data = self.spec.model_dump(mode="json", exclude={"training", FOLDER_KEY})
         text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

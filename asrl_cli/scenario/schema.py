@@ -864,6 +864,12 @@ class Scenario(Strict):
     asrl: Literal[1] = Field(description="DSL version (this asrl reads version 1).")
     name: str = Field(description="Scenario name (used in run directory names).")
     description: str = Field("", description="Free text for people.")
+    files_relative_to: str | None = Field(
+        None,
+        description="The folder that relative file paths in this scenario (track and model "
+        "files) are read from; unset: this file's folder. `asrl train` writes it into a run's "
+        "`scenario.yaml`, so that copy reads the files the original named.",
+    )
     world: World
     dynamics: dict[str, DynamicsRef | DynamicsModel] = Field(
         default_factory=dict,

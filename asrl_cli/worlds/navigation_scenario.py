@@ -27,7 +27,7 @@ def compile_navigation(loaded: LoadedScenario) -> CompiledScenario:
     """Build models, barriers and checks; all problems are raised together as ScenarioError."""
     spec = loaded.spec
     ctx = CompileContext(loaded.doc.marks)
-    base_dir = loaded.path.parent
+    base_dir = loaded.base_dir
     world = spec.world
     resolve = model_resolver(spec, ctx, base_dir, world.dt_s)
 

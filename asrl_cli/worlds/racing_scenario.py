@@ -99,7 +99,7 @@ def compile_racing(loaded: LoadedScenario) -> CompiledRacing:
     ScenarioError."""
     spec, world = loaded.spec, loaded.spec.world
     ctx = CompileContext(loaded.doc.marks)
-    model_for = model_resolver(spec, ctx, loaded.path.parent, world.dt_s)
+    model_for = model_resolver(spec, ctx, loaded.base_dir, world.dt_s)
     agents = spec.agents
     track_paths = _racing_tracks(loaded, ctx)
     ego = model_for(agents.ego.dynamics, "ego")
@@ -185,7 +185,7 @@ def _racing_tracks(loaded: LoadedScenario, ctx: CompileContext) -> list[Path]:
         entries = [(("world", "track"), world.track)]
     paths = []
     for where, name in entries:
-        path = resolve_track(name, loaded.path.parent)
+        path = resolve_track(name, loaded.base_dir)
         if path is None:
             shipped = ", ".join(shipped_tracks())
             ctx.error(where, f"no track '{name}' (shipped: {shipped})")
