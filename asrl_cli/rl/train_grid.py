@@ -274,14 +274,13 @@ def _check_same_scenario(run: Path, loaded: LoadedScenario) -> None:
     """Refuse a cell directory that holds a run of another scenario text (where the files sit,
     `files_relative_to`, does not count: a grid copied to another checkout resumes)."""
     from asrl_cli.rl.session import RESOLVED
-    from asrl_cli.scenario.loader import dump_scenario, load_document
-    from asrl_cli.scenario.registry import without_folder
+    from asrl_cli.scenario.loader import load_document
+    from asrl_cli.scenario.registry import record_text
 
     resolved = run / RESOLVED
     if not resolved.is_file():
         return
-    held = dump_scenario(without_folder(load_document(resolved).data))
-    if held != loaded.record_text:
+    if record_text(load_document(resolved).data) != loaded.record_text:
         raise ValueError(
             f"{run} holds a run of another scenario text (other --set overrides or an edited "
             "scenario); give train-grid another --out or remove that directory"

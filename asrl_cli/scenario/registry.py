@@ -16,9 +16,10 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 FOLDER_KEY = "files_relative_to"
 
 
-def without_folder(data: dict) -> dict:
-    """Scenario data without `files_relative_to` (where files are, not what runs)."""
-    return {k: v for k, v in data.items() if k != FOLDER_KEY}
+def record_text(data: dict) -> str:
+    """The resolved text of scenario data without `files_relative_to`: where the files sit is
+    not what runs, so a scenario and its standalone copy record the same text."""
+    return dump_scenario({k: v for k, v in data.items() if k != FOLDER_KEY})
 
 
 def shipped_dir(kind: str) -> Path:
@@ -82,9 +83,8 @@ class LoadedScenario:
     def standalone_text(self) -> str:
         """The resolved text with `files_relative_to` set to this scenario's folder, so that a
         copy anywhere else (a run's scenario.yaml) reads the same track and model files."""
-        data = without_folder(self.doc.data)
-        at = list(data).index("name") + 1 if "name" in data else 0
-        items = list(data.items())
+        items = [(k, v) for k, v in self.doc.data.items() if k != FOLDER_KEY]
+        at = next((i + 1 for i, (k, _) in enumerate(items) if k == "name"), 0)
         items.insert(at, (FOLDER_KEY, str(self.base_dir.resolve())))
         return dump_scenario(dict(items))
 
@@ -92,7 +92,7 @@ class LoadedScenario:
     def record_text(self) -> str:
         """The resolved text without `files_relative_to`: the same for a scenario and its
         standalone copy, wherever they sit (what a run records and compares on resume)."""
-        return dump_scenario(without_folder(self.doc.data))
+        return record_text(self.doc.data)
 
     @property
     def episode_sha256(self) -> str:
