@@ -246,8 +246,8 @@ def markdown(table: Table, verdicts: list[Verdict], sources: list[Path]) -> str:
     lines = [
         "# The paper's end-to-end claims against our training logs",
         "",
-        "Written by `python scripts/paper_claims.py " + " ".join(map(str, sources)) + "`;",
-        "tolerances and the paper's side are in that script's docstring.",
+        f"Written by `python scripts/paper_claims.py CELL...` from the {len(sources)} cells listed",
+        "at the end; the tolerances and the paper's side are in that script's docstring.",
         "",
         "| # | claim | paper | ours | verdict |",
         "|---:|---|---|---|---|",
@@ -265,6 +265,7 @@ def markdown(table: Table, verdicts: list[Verdict], sources: list[Path]) -> str:
         f"{r.total:,.0f} |"
         for (d, _), r in sorted(table.items())
     ]
+    lines += ["", "Cells: " + ", ".join(f"`{p}`" for p in sources)]
     return "\n".join(lines) + "\n"
 
 
