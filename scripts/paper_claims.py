@@ -94,7 +94,7 @@ def _settle(rows: list[Row], holds: bool, missing: list[str]) -> str:
     if missing:
         return "not judged (missing: " + ", ".join(missing) + ")"
     verdict = "reproduced" if holds else "not reproduced"
-    fewest = min(r.seeds for r in rows)
+    fewest = min((r.seeds for r in rows), default=PAPER_SEEDS)
     if fewest < PAPER_SEEDS:
         verdict += f" (provisional: {fewest} seed{'s' if fewest > 1 else ''} of {PAPER_SEEDS})"
     return verdict
