@@ -8,6 +8,9 @@ time, and written so that nobody reads half a file or takes old results for new 
   file output, ``.<name>.asrl-lock``) holds it until the command ends: a second command on the
   same output is refused with the first one's pid, and the kernel drops the lock of a process
   that died, so a stale lock file never blocks.
+- ``write_json`` writes strict JSON: a figure that has no value (NaN, an infinite bound) is
+  ``null``, because Python's ``NaN`` token is not JSON and jq, JavaScript or a strict parser
+  refuse the whole file. Readers take ``null`` in a number's place as "no value".
 - ``write_text`` / ``write_bytes`` / ``write_with`` / ``replacing``: every file goes to a
   hidden temporary name beside its target, is fsynced, then ``os.replace``\\ d over it. A
   failure or an interrupt deletes the temporary file; a full disk (ENOSPC, EDQUOT) is a
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import secrets
 import shutil
@@ -173,6 +177,24 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
 def write_text(path: str | Path, text: str) -> Path:
     """UTF-8 ``text`` as the whole new content of ``path``, atomically."""
     return write_bytes(path, text.encode("utf-8"))
+
+
+def json_ready(value: object) -> object:
+    """``value`` with every non-finite float (NaN, ±inf) replaced by ``None``, recursively
+    through dicts, lists and tuples: what JSON can hold."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    return value
+
+
+def write_json(path: str | Path, value: object, *, indent: int | None = 2) -> Path:
+    """``value`` as strict JSON (non-finite floats as ``null``), atomically."""
+    text = json.dumps(json_ready(value), indent=indent, allow_nan=False)
+    return write_text(path, text + "\n")
 
 
 def copy_file(source: str | Path, path: str | Path) -> Path:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import shlex
 import shutil
@@ -20,6 +21,7 @@ from typer.testing import CliRunner
 
 from asrl_cli import outputs
 from asrl_cli.cli import app
+from asrl_cli.evaluation.tables import summary_row
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "navigation.pt"
@@ -399,6 +401,47 @@ def test_atomic_writes_leave_the_old_file_and_no_temporary(tmp_path, monkeypatch
             tmp.write_text("half")
             raise KeyboardInterrupt
     assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]
+
+
+def _strict_json(text: str):
+    """Parse as a strict JSON reader (jq, JavaScript) would: no NaN / Infinity tokens."""
+
+    def refuse(token: str):
+        raise ValueError(f"{token} is not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_a_figure_with_no_value_is_written_as_null_and_read_back_as_nan(tmp_path):
+    summary = {
+        "success_rate": 0.0,
+        "mean_time_to_arrival_s": float("nan"),
+        "mean_time_to_arrival_s_ci95": (float("nan"), float("inf")),
+        "nested": {"bound": float("-inf"), "values": [1.5, float("nan")]},
+        "versions": {"asrl": "1"},
+    }
+    path = outputs.write_json(tmp_path / "summary.json", summary)
+    data = _strict_json(path.read_text())
+    assert data["mean_time_to_arrival_s"] is None
+    assert data["mean_time_to_arrival_s_ci95"] == [None, None]
+    assert data["nested"] == {"bound": None, "values": [1.5, None]}
+    row = summary_row(data)
+    assert math.isnan(row["mean_time_to_arrival_s"])
+    assert math.isnan(row["mean_time_to_arrival_s_ci95_lo"])
+    assert row["success_rate"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "path",
+    sorted(
+        p.relative_to(ROOT)
+        for folder in ("policies", "docs", "scenarios", "tracks")
+        for p in (ROOT / folder).rglob("*.json")
+    ),
+    ids=str,
+)
+def test_every_shipped_json_file_is_strict_json(path):
+    _strict_json((ROOT / path).read_text())
 
 
 def _unshare_available() -> bool:

@@ -8,7 +8,6 @@ adaptive policy, the best fixed gamma) and `ablation.png`; the cells under `OUT/
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -313,5 +312,5 @@ def write_outputs(out: Path, rows: list[dict], meta: dict[str, Any]) -> dict[str
     paths["summary"] = outputs.write_text(out / "summary.md", summary_markdown(rows, metrics, meta))
     paths["figure"] = ablation_figure(rows, metrics, out / "ablation.png", meta["scenario"])
     record = {**meta, "kind": "grid", "versions": provenance()}
-    outputs.write_text(out / "grid.json", json.dumps(record, indent=2) + "\n")
+    outputs.write_json(out / "grid.json", record)
     return paths

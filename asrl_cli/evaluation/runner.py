@@ -8,7 +8,6 @@ or the process an episode runs in. A controller is anything with `reset()` and
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -283,7 +282,7 @@ def write_results(out: Path, records: list[EpisodeRecord], summary: dict) -> Non
         ]
         lines.append(",".join(cells))
     outputs.write_text(out / "episodes.csv", "\n".join(lines) + "\n")
-    outputs.write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    outputs.write_json(out / "summary.json", summary)
 
 
 def _fmt(v) -> str:

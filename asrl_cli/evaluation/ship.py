@@ -133,7 +133,7 @@ def reevaluate_card(policy: Path) -> Path:
         lines.insert(at, evaluated)
     else:
         lines[at] = evaluated
-    outputs.write_text(results_path, json.dumps(results, indent=2) + "\n")
+    outputs.write_json(results_path, results)
     outputs.write_text(card_path, "\n".join(lines) + "\n")
     return card_path
 
@@ -217,7 +217,7 @@ def ship(
             "",
         ]
     )
-    outputs.write_text(dest / f"{name}_eval.json", json.dumps(results, indent=2) + "\n")
+    outputs.write_json(dest / f"{name}_eval.json", results)
     outputs.write_text(dest / f"{name}.md", card)
     outputs.copy_file(best, target)
     return target

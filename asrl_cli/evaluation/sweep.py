@@ -8,7 +8,6 @@ with its 95 % interval), `sweep.md` (per metric: mean [95 % CI] per value and co
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -290,5 +289,5 @@ def write_outputs(
         rows, meta["key"], metrics, out / "generalization.png", meta["scenario"], training
     )
     record = {**meta, "kind": "sweep", "versions": provenance()}
-    outputs.write_text(out / "sweep.json", json.dumps(record, indent=2) + "\n")
+    outputs.write_json(out / "sweep.json", record)
     return paths

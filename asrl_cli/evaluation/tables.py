@@ -59,16 +59,24 @@ def grid_metrics(keys: Iterable[str]) -> list[str]:
 
 
 def summary_row(summary: dict) -> dict[str, Any]:
-    """Every scalar metric of a summary.json; an interval `k_ci95` becomes `k_ci95_lo/_hi`."""
+    """Every scalar metric of a summary.json; an interval `k_ci95` becomes `k_ci95_lo/_hi`.
+    A null (how the file holds a figure with no value, e.g. the mean arrival time of a run
+    with no arrival) is NaN here, as in the summary that was written."""
     row: dict[str, Any] = {}
     for key, value in summary.items():
         if key in SKIP_KEYS:
             continue
         if key.endswith("_ci95"):
-            row[f"{key}_lo"], row[f"{key}_hi"] = float(value[0]), float(value[1])
+            row[f"{key}_lo"], row[f"{key}_hi"] = _number(value[0]), _number(value[1])
+        elif value is None:
+            row[key] = math.nan
         elif isinstance(value, bool | int | float):
             row[key] = value
     return row
+
+
+def _number(value: float | None) -> float:
+    return math.nan if value is None else float(value)
 
 
 def _cell_text(value: Any) -> str:

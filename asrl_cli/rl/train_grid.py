@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from asrl_cli import outputs
 from asrl_cli.child_process import die_with_parent
 from asrl_cli.rl.checkpoint import atomic_write_text
 
@@ -120,7 +121,7 @@ def _run_cell(cell: TrainCell, run: Path) -> None:
         "best_eval": result.best_eval,
         "last_eval": result.last_eval,
     }
-    atomic_write_text(json.dumps(done, indent=2) + "\n", run / DONE)
+    outputs.write_json(run / DONE, done)
 
 
 class TrainCellsFailed(RuntimeError):
