@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from asrl_cli.evaluation.tables import family_stats, ordered, title  # noqa: E402
+from asrl_cli.evaluation.tables import family_stats, number, ordered, title  # noqa: E402
 from asrl_cli.evaluation.vary import as_number  # noqa: E402
 from asrl_cli.outputs import save_figure  # noqa: E402
 
@@ -113,9 +113,9 @@ def generalization_figure(
         for controller in controllers:
             mine = [r for r in rows if r["controller"] == controller]
             xs = np.array([position[str(r["value"])] for r in mine], dtype=float)
-            ys = np.array([_num(r.get(metric)) for r in mine])
-            lo = np.array([_num(r.get(f"{metric}_ci95_lo")) for r in mine])
-            hi = np.array([_num(r.get(f"{metric}_ci95_hi")) for r in mine])
+            ys = np.array([number(r.get(metric)) for r in mine])
+            lo = np.array([number(r.get(f"{metric}_ci95_lo")) for r in mine])
+            hi = np.array([number(r.get(f"{metric}_ci95_hi")) for r in mine])
             (line,) = ax.plot(xs, ys, marker="o", ms=4, label=controller)
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
         ax.set_title(title(metric), fontsize=10)
@@ -130,10 +130,6 @@ def generalization_figure(
     fig.suptitle(f"generalisation: {name}", fontsize=11)
     fig.tight_layout(rect=(0, 0.1, 1, 1))
     return _save(fig, out)
-
-
-def _num(value: object) -> float:
-    return float("nan") if value is None else float(value)  # type: ignore[arg-type]
 
 
 def _save(fig: plt.Figure, out: Path) -> Path:

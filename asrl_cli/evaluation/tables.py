@@ -67,7 +67,7 @@ def summary_row(summary: dict) -> dict[str, Any]:
         if key in SKIP_KEYS:
             continue
         if key.endswith("_ci95"):
-            row[f"{key}_lo"], row[f"{key}_hi"] = _number(value[0]), _number(value[1])
+            row[f"{key}_lo"], row[f"{key}_hi"] = number(value[0]), number(value[1])
         elif value is None:
             row[key] = math.nan
         elif isinstance(value, bool | int | float):
@@ -75,7 +75,8 @@ def summary_row(summary: dict) -> dict[str, Any]:
     return row
 
 
-def _number(value: float | None) -> float:
+def number(value: float | None) -> float:
+    """A figure read from a results file: a missing one (null) is NaN."""
     return math.nan if value is None else float(value)
 
 
