@@ -139,6 +139,49 @@ def test_truncations_bootstrap_from_their_final_observation_terminations_do_not(
     assert y[0] == 2.0 and y[1] != 2.0
 
 
+def test_a_mapped_replay_ring_reopens_with_what_it_held(tmp_path: Path) -> None:
+    """A buffer in files comes back from its state_dict with the same transitions, and the
+    transitions that led to the pending row keep their next observations when a resumed run
+    starts fresh episodes there."""
+    first_obs = np.stack([np.full(OBS, float(k), dtype=np.float32) for k in range(2)])
+    buf = ReplayBuffer(capacity=20, num_envs=2, obs_dim=OBS, act_dim=ACT, directory=tmp_path)
+    buf.start(first_obs)
+    _fill(buf, 6)  # step 5: env 1 truncates, env 0 runs on into the pending row
+    state = buf.state_dict()
+    before = buf.sample(300, torch.Generator().manual_seed(2))
+    del buf
+
+    again = ReplayBuffer(20, 2, OBS, ACT, directory=tmp_path, state=state)
+    assert again.restored and (again.row, again.size, len(again)) == (6, 6, 12)
+    after = again.sample(300, torch.Generator().manual_seed(2))
+    for b, a in zip(before, after, strict=True):
+        torch.testing.assert_close(a, b)
+    again.start(np.full((2, OBS), -1.0, dtype=np.float32))  # the resumed envs' first obs
+    obs, act, _, _, done, next_obs = again.sample(400, torch.Generator().manual_seed(3))
+    last = act[:, 0] == 5
+    env = obs[:, 0].long() % 10
+    assert bool((last & (env == 0)).any()) and bool((last & (env == 1)).any())
+    torch.testing.assert_close(
+        next_obs[last & (env == 0), 0], torch.full_like(next_obs[last & (env == 0), 0], 60.0)
+    )
+    torch.testing.assert_close(
+        next_obs[last & (env == 1), 0], torch.full_like(next_obs[last & (env == 1), 0], -50.0)
+    )
+    assert float(done[last].sum()) == 0.0  # both still bootstrap
+
+
+def test_replay_files_of_another_shape_are_not_reopened(tmp_path: Path) -> None:
+    buf = ReplayBuffer(capacity=20, num_envs=2, obs_dim=OBS, act_dim=ACT, directory=tmp_path)
+    buf.start(np.zeros((2, OBS), dtype=np.float32))
+    _fill(buf, 4)
+    state = buf.state_dict()
+    other = ReplayBuffer(20, 2, OBS + 1, ACT, directory=tmp_path, state=state)
+    assert not other.restored and len(other) == 0
+    (tmp_path / "act.npy").unlink()
+    assert not ReplayBuffer(20, 2, OBS + 1, ACT, directory=tmp_path / "x", state=state).restored
+    assert ReplayBuffer(20, 2, OBS, ACT).state_dict() == {}  # in memory: nothing to reopen
+
+
 def tiny(name: str, **changes: Any) -> TrainConfig:
     algo = {
         "name": name,
@@ -246,3 +289,7 @@ def test_resume_after_kill_9(name: str, tmp_path: Path) -> None:
     steps = [int(r["steps"]) for r in episodes]
     assert steps == sorted(steps)  # no rows of the lost update left behind
     assert LoadedPolicy.load(result.last_checkpoint).card["update"] == 12
+    if name == "td3_lag":  # the replay ring came back: learning went on from the first step
+        assert (run / "checkpoints" / "replay" / "obs.npy").exists()
+        resumed = rows[result.start_update]
+        assert float(resumed["gradient_steps"]) == cfg.algorithm.steps_per_epoch // 2

@@ -379,6 +379,7 @@ def train(
         run_dir/checkpoints/last.pt      policy file after the last update
         run_dir/checkpoints/best.pt      policy file of the best evaluation
         run_dir/checkpoints/resume.pt    the algorithm's state, RNG states, counters
+        run_dir/checkpoints/replay/      off-policy: the replay buffer, memory-mapped
 
     :param make_env: ``make_env(i)`` builds one *unstacked* env; ``i`` is 0..num_envs-1 for
         the training envs and ``EVAL_ENV_INDEX`` (-1) for the evaluation env. The trainer
@@ -446,7 +447,7 @@ def train(
         heads = action_heads_of(eval_env)
         obs_space, act_space = eval_env.observation_space, eval_env.action_space
         frame_space = _frame_space(eval_env)
-        algo = algorithm_cls(cfg, TrainContext(make_env, obs_space, act_space, heads))
+        algo = algorithm_cls(cfg, TrainContext(make_env, obs_space, act_space, heads, ckpt_dir))
 
         start_update, global_step, wall_offset = 0, 0, 0.0
         best_eval: dict[str, float] | None = None

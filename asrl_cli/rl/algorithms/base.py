@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 import gymnasium as gym
@@ -43,6 +44,9 @@ class TrainContext:
     """What the network sees: frame-stacked, after the algorithm's env wrapper."""
     action_space: gym.spaces.Box
     action_heads: dict[str, int]
+    state_dir: Path | None = None
+    """Where the algorithm may keep state too large for resume.pt (the run's checkpoints/
+    folder; None: keep it in memory, and a resume starts without it)."""
 
     @property
     def obs_dim(self) -> int:

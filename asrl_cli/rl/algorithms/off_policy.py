@@ -23,10 +23,12 @@ them (``../shared/baselines-notes.md`` 2.2):
   gradient steps of every vector-env step, once ``warmup_epochs`` epochs have passed; J_C is the
   violation probability of the last ``cost_window`` training episodes.
 
-Resume: the networks, optimisers, lambda and normaliser are saved, the replay buffer is not
-(1M transitions are hundreds of MB): a resumed run refills it from fresh rollouts, so it is
-deterministic but not identical to an uninterrupted run, and learning waits until the buffer
-holds one batch.
+Resume: the networks, optimisers, lambda and normaliser are saved in resume.pt; the replay
+buffer (1M transitions are hundreds of MB) lives in ``checkpoints/replay/`` as memory-mapped
+``.npy`` files, and resume.pt holds its counters. A resumed run samples what it had collected:
+it differs from an uninterrupted one only by the envs' fresh episodes (as on-policy runs do).
+A run trained in memory (no run directory) or whose replay files are gone resumes with an
+empty buffer and learns again once it holds one batch.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from __future__ import annotations
 import copy
 import math
 import time
+import warnings
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -171,25 +175,130 @@ class ReplayBuffer:
     it is stored once). The newest row always holds the current observations and is not
     sampled. Truncated transitions keep their own final observation aside (``finals``).
 
+    With a ``directory`` the arrays are ``.npy`` files mapped into memory (the OS writes them
+    back, so they outlive a ``kill -9``), and ``state`` (a ``state_dict()`` saved with the
+    run's other state) reopens them: a resumed run samples the transitions it had collected.
+    Rows written after that state was saved are not counted (they lie beyond ``row``); once the
+    ring has wrapped, they have replaced the oldest transitions, which is the one difference
+    from an uninterrupted run besides the envs' fresh episodes.
+
     :param capacity: transitions in total.
     :param num_envs: envs stepped together.
     :param obs_dim: observation size.
     :param act_dim: action size.
+    :param directory: where the arrays live; None: in memory.
+    :param state: a saved ``state_dict()`` to reopen (needs ``directory``).
     """
 
-    def __init__(self, capacity: int, num_envs: int, obs_dim: int, act_dim: int) -> None:
+    _FIELDS: ClassVar[dict[str, tuple[str, type]]] = {
+        # name: (shape after (rows, num_envs), dtype)
+        "obs": ("obs", np.float32),
+        "act": ("act", np.float32),
+        "reward": ("", np.float32),
+        "cost": ("", np.float32),
+        "done": ("", np.float32),  # terminated (not truncated): no bootstrap
+        "truncated": ("", np.bool_),
+    }
+
+    def __init__(
+        self,
+        capacity: int,
+        num_envs: int,
+        obs_dim: int,
+        act_dim: int,
+        directory: Path | None = None,
+        state: dict[str, Any] | None = None,
+    ) -> None:
         self.rows = max(2, capacity // num_envs)
         self.num_envs = num_envs
-        n = num_envs
-        self.obs = torch.zeros(self.rows, n, obs_dim)
-        self.act = torch.zeros(self.rows, n, act_dim)
-        self.reward = torch.zeros(self.rows, n)
-        self.cost = torch.zeros(self.rows, n)
-        self.done = torch.zeros(self.rows, n)  # terminated (not truncated): no bootstrap
-        self.truncated = torch.zeros(self.rows, n, dtype=torch.bool)
+        self.directory = directory
+        tail = {"obs": (obs_dim,), "act": (act_dim,), "": ()}
+        self._arrays: dict[str, np.ndarray] = {}
+        reopened = state is not None and directory is not None and self._reopen(tail, state)
+        if not reopened:
+            self._create(tail)
+        self.obs = torch.from_numpy(self._arrays["obs"])
+        self.act = torch.from_numpy(self._arrays["act"])
+        self.reward = torch.from_numpy(self._arrays["reward"])
+        self.cost = torch.from_numpy(self._arrays["cost"])
+        self.done = torch.from_numpy(self._arrays["done"])
+        self.truncated = torch.from_numpy(self._arrays["truncated"])
         self.finals: dict[int, torch.Tensor] = {}  # row * n + env -> final obs of a truncation
         self.row = 0
         self.size = 0  # complete transitions
+        self.restored = False
+        if reopened:
+            assert state is not None
+            self._restore_counters(state)
+
+    # --- storage ----------------------------------------------------------------------------
+    def _shape(self, tail: dict[str, tuple[int, ...]], name: str) -> tuple[int, ...]:
+        return (self.rows, self.num_envs, *tail[self._FIELDS[name][0]])
+
+    def _create(self, tail: dict[str, tuple[int, ...]]) -> None:
+        if self.directory is not None:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        for name, (_, dtype) in self._FIELDS.items():
+            shape = self._shape(tail, name)
+            if self.directory is None:
+                self._arrays[name] = np.zeros(shape, dtype)
+            else:  # a sparse file: the disk fills as the ring does
+                path = self.directory / f"{name}.npy"
+                self._arrays[name] = np.lib.format.open_memmap(path, "w+", dtype, shape)
+
+    def _reopen(self, tail: dict[str, tuple[int, ...]], state: dict[str, Any]) -> bool:
+        """Map the saved files again; False (and nothing mapped) if any is missing or differs
+        from this buffer's shape and dtype."""
+        assert self.directory is not None
+        if int(state.get("rows", -1)) != self.rows or int(state.get("num_envs", -1)) != (
+            self.num_envs
+        ):
+            return False
+        arrays = {}
+        for name, (_, dtype) in self._FIELDS.items():
+            path = self.directory / f"{name}.npy"
+            try:  # .npy of plain dtypes only: an object array is refused, nothing is unpickled
+                array = np.lib.format.open_memmap(path, "r+")
+            except (OSError, ValueError):
+                return False
+            if array.shape != self._shape(tail, name) or array.dtype != np.dtype(dtype):
+                return False
+            arrays[name] = array
+        self._arrays = arrays
+        return True
+
+    def _restore_counters(self, state: dict[str, Any]) -> None:
+        self.row, self.size = int(state["row"]), int(state["size"])
+        keys, values = state["final_keys"], state["final_values"]
+        self.finals = {int(k): v.clone() for k, v in zip(keys.tolist(), values, strict=True)}
+        # the pending row's observations are about to be replaced by the resumed envs' fresh
+        # episodes; the transitions that led to them keep them as their final observation
+        if self.size > 0:
+            prev, n = (self.row - 1) % self.rows, self.num_envs
+            for k in range(n):
+                if not self.done[prev, k] and not self.truncated[prev, k]:
+                    self.finals[prev * n + k] = self.obs[self.row, k].clone()
+                    self.truncated[prev, k] = True
+        self.restored = True
+
+    def state_dict(self) -> dict[str, Any]:
+        """The counters and truncation finals (the arrays stay in their files, flushed here);
+        empty for an in-memory buffer, whose content a resume cannot get back."""
+        if self.directory is None:
+            return {}
+        for array in self._arrays.values():
+            array.flush()  # type: ignore[attr-defined]
+        keys = sorted(self.finals)
+        obs_dim = self.obs.shape[-1]
+        values = torch.stack([self.finals[k] for k in keys]) if keys else torch.zeros(0, obs_dim)
+        return {
+            "rows": self.rows,
+            "num_envs": self.num_envs,
+            "row": self.row,
+            "size": self.size,
+            "final_keys": torch.tensor(keys, dtype=torch.int64),
+            "final_values": values,
+        }
 
     def start(self, obs: np.ndarray) -> None:
         """The first observations (after reset), or the current ones after a resume."""
@@ -344,7 +453,8 @@ class OffPolicyLagrangian:
         self.lagrange = GradientLagrangian(config.cost_limit, algo.lagrange_init, algo.lambda_lr)
         self.window = CostWindow(algo.cost_window)
         self.cost_norm = StepNormalizer() if algo.cost_normalize else None
-        self.buffer = ReplayBuffer(algo.buffer_size, config.num_envs, obs_dim, act_dim)
+        self.buffer: ReplayBuffer | None = None  # built by start(), after a resume's state
+        self._replay_state: dict[str, Any] | None = None
         self.gradient_steps = 0  # OmniSafe's update_count (policy delay)
         self.collector: StepCollector | None = None
 
@@ -379,10 +489,25 @@ class OffPolicyLagrangian:
         for i, env in enumerate(envs):
             check_spaces(env, i, (ctx.observation_space, ctx.action_space))
         self.collector = StepCollector(envs, seeds)
+        directory = None if ctx.state_dir is None else ctx.state_dir / "replay"
+        self.buffer = ReplayBuffer(
+            cfg.algorithm.buffer_size,
+            cfg.num_envs,
+            ctx.obs_dim,
+            ctx.act_dim,
+            directory=directory,
+            state=self._replay_state,
+        )
+        if self._replay_state and not self.buffer.restored:
+            warnings.warn(
+                f"{directory}: the replay files are missing or do not match the saved run; "
+                "the resumed run starts with an empty buffer",
+                stacklevel=2,
+            )
         self.buffer.start(self.collector.obs)
 
     def iterate(self, update: int) -> Iteration:
-        assert self.collector is not None, "start() first"
+        assert self.collector is not None and self.buffer is not None, "start() first"
         cfg, algo = self.config, self.config.algorithm
         n = cfg.num_envs
         per_env = cfg.steps_per_env
@@ -459,6 +584,7 @@ class OffPolicyLagrangian:
 
     def gradient_step(self) -> dict[str, float]:
         algo = self.config.algorithm
+        assert self.buffer is not None, "start() first"
         obs, act, reward, cost, done, next_obs = self.buffer.sample(algo.batch_size)
         m = self.reward_critics
         with torch.no_grad():
@@ -541,6 +667,7 @@ class OffPolicyLagrangian:
             "cost_norm": None if self.cost_norm is None else self.cost_norm.state_dict(),
             "gradient_steps": self.gradient_steps,
             "obs_normalizer": self.normalizer.state_dict(),
+            "replay": {} if self.buffer is None else self.buffer.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -555,6 +682,7 @@ class OffPolicyLagrangian:
         if self.cost_norm is not None:
             self.cost_norm.load_state_dict(state["cost_norm"])
         self.gradient_steps = int(state["gradient_steps"])
+        self._replay_state = state.get("replay") or None  # start() reopens the files
 
     def close(self) -> None:
         if self.collector is not None:
