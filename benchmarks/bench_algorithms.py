@@ -41,6 +41,7 @@ from asrl_cli.envs.factory import compile_file  # noqa: E402
 from asrl_cli.rl import train  # noqa: E402
 from asrl_cli.rl.algorithms import TrainContext, algorithm_class  # noqa: E402
 from asrl_cli.rl.algorithms.base import training_env  # noqa: E402
+from asrl_cli.rl.algorithms.off_policy import ReplayBuffer  # noqa: E402
 from asrl_cli.rl.session import ScenarioEnvs  # noqa: E402
 from asrl_cli.scenario.algorithms import ALGORITHM_NAMES  # noqa: E402
 
@@ -114,6 +115,7 @@ def time_gradient_step(scenario: str, name: str, overrides: list[str], steps: in
     learner = algorithm_class(name)(cfg, ctx)
     rng = np.random.default_rng(0)
     n = cfg.num_envs
+    learner.buffer = ReplayBuffer(cfg.algorithm.buffer_size, n, obs_dim, act_dim)  # in memory
     learner.buffer.start(rng.normal(size=(n, obs_dim)).astype(np.float32))
     for _ in range(4096):
         term = rng.random(n) < 0.02

@@ -29,7 +29,9 @@ from asrl_cli.behaviours.vehicle_control import (
 )
 from asrl_cli.model.context import CompileContext
 from asrl_cli.model.dynamics import LIBRARY, CompiledModel, compile_model
+from asrl_cli.scenario.errors import ScenarioError
 from asrl_cli.scenario.loader import load_document, validate
+from asrl_cli.scenario.registry import load_scenario
 from asrl_cli.scenario.schema import DynamicsModel
 from asrl_cli.worlds.collision import TrackSegments, boundary_clearance, car_collisions
 from asrl_cli.worlds.lidar import Lidar
@@ -233,6 +235,40 @@ def test_local_plan_lateral_is_lateral(name):
     np.testing.assert_allclose(left.path_xy[:, -1], left.target_xy, atol=1e-12)
     cmd = planner.act(poses, v, np.column_stack([np.ones(n), speed_action]), s)
     assert np.all(np.abs(cmd.steer) <= F1TENTH.steer_max)
+
+
+def test_a_centerline_plan_ignores_the_lateral_action():
+    """lateral: centerline (the authors' action in effect): the target is on the centreline
+    whatever a0 is, and the speed and lookahead are those of the offset planner."""
+    tr = track(SHIPPED[0])
+    offset, centre = FrenetLocalPlanner(tr), FrenetLocalPlanner(tr, lateral=False)
+    rng = np.random.default_rng(3)
+    n = 40
+    s = rng.uniform(0.0, tr.length, n)
+    poses = np.column_stack([tr.to_cartesian(s, np.zeros(n)), tr.heading(s)])
+    v, speed_action = rng.uniform(0.0, 8.0, n), rng.uniform(-1.0, 1.0, n)
+    plans = [
+        centre.plan(poses, v, np.column_stack([np.full(n, a0), speed_action]), s)
+        for a0 in (-1.0, 0.3, 1.0)
+    ]
+    reference = offset.plan(poses, v, np.column_stack([np.zeros(n), speed_action]), s)
+    for plan in plans:
+        np.testing.assert_array_equal(plan.target_ey, 0.0)
+        np.testing.assert_array_equal(plan.path_xy, reference.path_xy)
+        np.testing.assert_array_equal(plan.speed, reference.speed)
+
+
+def test_an_unknown_lateral_mode_is_refused_with_its_line(tmp_path: Path):
+    base = Path(__file__).resolve().parents[1] / "scenarios" / "racing_2opp_nofilter.yaml"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        f"asrl: 1\nextends: {base}\nname: bad\n"
+        "agents:\n  ego:\n    nominal: {lateral: sideways}\n"
+    )
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(bad)
+    text = str(err.value)
+    assert "bad.yaml:6:" in text and "'offset'" in text and "'centerline'" in text
 
 
 def test_vehicle_control_conversions():

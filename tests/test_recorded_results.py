@@ -1,8 +1,9 @@
 """The numbers we publish reproduce: every policy card row and every docs/results grid and sweep
 cell, rerun from its recorded command, gives the recorded metrics (asrl_cli.evaluation.drift).
 
-CI reruns a sample: the cheapest row (fewest simulated steps) of each policy card, of each grid
-and of the sweeps; `-m slow` reruns all of them (about an hour on 2 cores)."""
+CI reruns a sample: each policy card's policy row, and the cheapest row (fewest simulated
+steps, weighted by the controller's cost per step) of each grid and of the sweeps. `-m slow`
+reruns all of them (about an hour on 2 cores)."""
 
 from __future__ import annotations
 
@@ -17,14 +18,23 @@ ROOT = Path(__file__).resolve().parents[1]
 ROWS = recorded_rows(ROOT)
 
 
+# Wall time per simulated car-step relative to a fixed-gamma filter, from the `--durations`
+# lines of a CI log (session 10): racing S-CBF 1.04 ms, OD-CBF 3.3 ms (it solves a larger
+# problem), a policy 1.7 ms (a network forward pass and the lattice planner). Without the
+# weights a short OD-CBF row passed for the cheap one and took 143 s.
+STEP_COST = {"od_cbf": 3.2, "policy": 1.7}
+
+
 def _cost(row: RecordedRow) -> float:
-    """Simulated car-steps: episodes x steps x cars (3 unless the row sets the count)."""
+    """Simulated car-steps (episodes x steps x cars, 3 cars unless the row sets the count),
+    weighted by the controller's cost per step."""
     cars = 3
     for override in row.cell.overrides:
         key, _, value = override.partition("=")
         if key in ("agents.opponents.count", "world.n_agents"):
             cars = int(value) + (key == "agents.opponents.count")
-    return row.cell.episodes * row.recorded.get("mean_length_steps", 1e9) * cars
+    steps = row.cell.episodes * row.recorded.get("mean_length_steps", 1e9) * cars
+    return steps * STEP_COST.get(row.cell.controller["kind"], 1.0)
 
 
 def _table(row: RecordedRow) -> str:
@@ -32,10 +42,19 @@ def _table(row: RecordedRow) -> str:
     return "sweeps" if row.source.name == "sweep.csv" else str(row.source)
 
 
+def _is_card_policy_row(row: RecordedRow) -> bool:
+    return row.source.parent.name == "policies" and row.cell.controller["kind"] == "policy"
+
+
 def _ci_sample(rows: list[RecordedRow]) -> list[RecordedRow]:
+    """The cheapest row of each table; for a policy card, its policy's own row (the shipped
+    policy must reproduce its card; the fixed-gamma rows are sampled through the grids)."""
+    cards_with_policy = {_table(r) for r in rows if _is_card_policy_row(r)}
     best: dict[str, RecordedRow] = {}
     for row in rows:
         table = _table(row)
+        if table in cards_with_policy and not _is_card_policy_row(row):
+            continue
         if table not in best or _cost(row) < _cost(best[table]):
             best[table] = row
     return list(best.values())

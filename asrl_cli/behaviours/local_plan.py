@@ -83,6 +83,7 @@ class FrenetLocalPlanner:
         n_points: int = 20,
         tracker_fraction: float = 0.5,
         limits: VehicleLimits = F1TENTH,
+        lateral: bool = True,
     ):
         """Set the lookahead law, the action ranges and the spline sampling.
 
@@ -96,6 +97,9 @@ class FrenetLocalPlanner:
         :param n_points: samples of the spline (authors: 20).
         :param tracker_fraction: pure-pursuit lookahead as a fraction of ``l(v)``.
         :param limits: car geometry and steering limit.
+        :param lateral: False: every target lies on the centreline and ``a0`` is ignored, which
+            is what the authors' action gave in effect (their offset moved the goal along the
+            track, reference notes 3.5): speed is the only choice left to the policy.
         """
         self.track = track
         self.l_min_m, self.l_max_m, self.l_scale_mps = l_min_m, l_max_m, l_scale_mps
@@ -103,6 +107,7 @@ class FrenetLocalPlanner:
         self.lateral_margin_m = lateral_margin_m
         self.tracker_fraction = tracker_fraction
         self.limits = limits
+        self.lateral = lateral
         u = np.linspace(0.0, 1.0, n_points)[:, None]
         # Cubic Hermite basis for p0, m0, p1, m1, each (n_points, 1).
         self._h = (2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2)
@@ -128,7 +133,7 @@ class FrenetLocalPlanner:
         s_t = self.track.wrap_s(np.asarray(s, dtype=float) + look)
         wl, wr = self.track.widths(s_t)
         room = np.where(a[:, 0] >= 0.0, wl, wr) - self.lateral_margin_m
-        e_f = a[:, 0] * np.maximum(room, 0.0)
+        e_f = a[:, 0] * np.maximum(room, 0.0) if self.lateral else np.zeros(len(a))
         v_f = 0.5 * (a[:, 1] + 1.0) * self.v_max_mps
         return s_t, e_f, v_f, look
 

@@ -234,6 +234,7 @@ class RacingEnv(gym.Env):
             l_scale_mps=nominal.lookahead_scale_mps,
             v_max_mps=nominal.v_max_mps,
             limits=self.ego_limits,
+            lateral=nominal.lateral == "offset",
         )
         return {name: getattr(self, name) for name in TRACK_ATTRIBUTES}
 

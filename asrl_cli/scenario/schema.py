@@ -568,6 +568,13 @@ class RacingNominal(Strict):
     lookahead_max_m: float = Field(1.5, gt=0, description="l_max of l(v) (paper appendix).")
     lookahead_scale_mps: float = Field(8.0, gt=0, description="l_scale of l(v) (paper).")
     v_max_mps: float = Field(8.0, gt=0, description="Target speed at action +1 (authors: 8).")
+    lateral: Literal["offset", "centerline"] = Field(
+        "offset",
+        description="local_plan's first action. offset: the target's lateral offset (the paper's "
+        "e_f, +1 leftmost). centerline: ignored, every target on the centreline, so the policy "
+        "chooses only the speed; the authors' action did this in effect (its offset moved the "
+        "goal along the track, reference notes 3.5).",
+    )
     replan_every_steps: int = Field(
         5, ge=1, le=limits.MAX_EPISODE_STEPS, description="Lattice replanning, in control steps."
     )
