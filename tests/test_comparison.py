@@ -69,3 +69,15 @@ def test_report_groups_runs_by_domain_and_algorithm(tmp_path: Path) -> None:
     text = index.read_text()
     assert "Safe-RL comparison" in text and "| navigation | PPO-Lag | 2 |" in text
     assert (tmp_path / "report" / "comparison.png").is_file()
+
+
+def test_runs_of_two_scenarios_are_not_averaged_as_seeds(tmp_path: Path) -> None:
+    runs = [
+        _fake_run(tmp_path, "racing_2opp_nofilter", "ppo_lag", 0, rate=0.2),
+        _fake_run(tmp_path, "racing_2opp_nofilter_centerline", "ppo_lag", 1, rate=0.6),
+    ]
+    with pytest.raises(ValueError, match="racing ppo_lag runs come from 2 scenarios") as err:
+        plot_comparison(runs, tmp_path / "fig.png")
+    assert "racing_2opp_nofilter_centerline: " in str(err.value)
+    figure, rows = plot_comparison(runs[1:], tmp_path / "fig.png")  # one scenario: fine
+    assert rows[0]["seeds"] == 1

@@ -49,6 +49,7 @@ class Run:
     steps: np.ndarray  # env steps at which each training episode ended
     returns: np.ndarray
     violations: np.ndarray  # 1.0 where the episode had any cost
+    scenario: str = ""  # the scenario's name: one per (domain, algorithm) group
 
 
 def read_run(path: Path) -> Run:
@@ -62,12 +63,13 @@ def read_run(path: Path) -> Run:
         rows = list(csv.DictReader(f))
     config = json.loads((path / "config.json").read_text())
     algorithm = config.get("algorithm", {}).get("name", "asrl")
-    domain = load_scenario(path / "scenario.yaml").spec.world.kind
+    spec = load_scenario(path / "scenario.yaml").spec
     order = np.argsort([int(r["steps"]) for r in rows], kind="stable")
     return Run(
         path=path,
-        domain=domain,
+        domain=spec.world.kind,
         algorithm=algorithm,
+        scenario=spec.name,
         cost_limit=float(config.get("cost_limit", 0.25)),
         steps=np.array([int(rows[i]["steps"]) for i in order], dtype=float),
         returns=np.array([float(rows[i]["return"]) for i in order]),
@@ -90,9 +92,23 @@ def curves(run: Run, grid: np.ndarray, window: int = WINDOW) -> dict[str, np.nda
 
 
 def group(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    """Runs by (domain, algorithm); the members are seeds of one scenario, so a variant
+    (e.g. racing_2opp_nofilter_centerline beside racing_2opp_nofilter) is refused rather than
+    averaged in."""
     out: dict[tuple[str, str], list[Run]] = defaultdict(list)
     for run in runs:
         out[(run.domain, run.algorithm)].append(run)
+    for (domain, algorithm), members in out.items():
+        scenarios = sorted({m.scenario for m in members})
+        if len(scenarios) > 1:
+            listing = "; ".join(
+                f"{name}: " + ", ".join(str(m.path) for m in members if m.scenario == name)
+                for name in scenarios
+            )
+            raise ValueError(
+                f"the {domain} {algorithm} runs come from {len(scenarios)} scenarios ({listing}); "
+                "a curve averages seeds of one scenario: report each scenario's runs separately"
+            )
     return dict(out)
 
 
