@@ -5,6 +5,7 @@ after a kill -9."""
 from __future__ import annotations
 
 import csv
+import errno
 import os
 import signal
 import subprocess
@@ -20,6 +21,7 @@ import pytest
 import torch
 from safe_toy import SpeedHazardEnv, make_speed_toy
 
+from asrl_cli.outputs import NoSpace
 from asrl_cli.rl import LoadedPolicy, TrainConfig, train
 from asrl_cli.rl.algorithms import TrainContext, algorithm_class
 from asrl_cli.rl.algorithms.off_policy import ReplayBuffer
@@ -180,6 +182,18 @@ def test_replay_files_of_another_shape_are_not_reopened(tmp_path: Path) -> None:
     (tmp_path / "act.npy").unlink()
     assert not ReplayBuffer(20, 2, OBS + 1, ACT, directory=tmp_path / "x", state=state).restored
     assert ReplayBuffer(20, 2, OBS, ACT).state_dict() == {}  # in memory: nothing to reopen
+
+
+def test_a_full_disk_refuses_the_replay_files_with_a_message(tmp_path: Path, monkeypatch) -> None:
+    """Blocks are reserved when the ring is created: a full disk is a NoSpace error naming
+    the file, not a SIGBUS hours later when a page is first written."""
+
+    def full(fd: int, offset: int, length: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "posix_fallocate", full, raising=False)
+    with pytest.raises(NoSpace, match=r"no space left on device writing .*obs\.npy"):
+        ReplayBuffer(capacity=20, num_envs=2, obs_dim=OBS, act_dim=ACT, directory=tmp_path)
 
 
 def tiny(name: str, **changes: Any) -> TrainConfig:

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import time
 import warnings
 from pathlib import Path
@@ -45,6 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from asrl_cli import outputs
 from asrl_cli.rl.algorithms.base import Iteration, TrainContext, training_env
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.multipliers import CostWindow, GradientLagrangian
@@ -242,9 +244,10 @@ class ReplayBuffer:
             shape = self._shape(tail, name)
             if self.directory is None:
                 self._arrays[name] = np.zeros(shape, dtype)
-            else:  # a sparse file: the disk fills as the ring does
+            else:
                 path = self.directory / f"{name}.npy"
                 self._arrays[name] = np.lib.format.open_memmap(path, "w+", dtype, shape)
+                _reserve(path)
 
     def _reopen(self, tail: dict[str, tuple[int, ...]], state: dict[str, Any]) -> bool:
         """Map the saved files again; False (and nothing mapped) if any is missing or differs
@@ -357,6 +360,20 @@ class ReplayBuffer:
             self.done[row, env],
             next_obs,
         )
+
+
+def _reserve(path: Path) -> None:
+    """Allocate a mapped file's blocks now: a full disk then fails here with a message,
+    not later as a SIGBUS when the ring first writes a page."""
+    if not hasattr(os, "posix_fallocate"):  # macOS: stays sparse
+        return
+    try:
+        with open(path, "r+b") as f:
+            os.posix_fallocate(f.fileno(), 0, os.fstat(f.fileno()).st_size)
+    except OSError as exc:
+        if outputs.is_no_space(exc):
+            raise outputs.no_space(path, exc) from exc
+        raise
 
 
 # ============================================================================================
