@@ -18,11 +18,11 @@ ROOT = Path(__file__).resolve().parents[1]
 ROWS = recorded_rows(ROOT)
 
 
-# Wall time per simulated car-step relative to a fixed-gamma filter, from the `--durations`
-# lines of a CI log (session 10): racing S-CBF 1.04 ms, OD-CBF 3.3 ms (it solves a larger
-# problem), a policy 1.7 ms (a network forward pass and the lattice planner). Without the
-# weights a short OD-CBF row passed for the cheap one and took 143 s.
-STEP_COST = {"od_cbf": 3.2, "policy": 1.7}
+# Wall time per simulated car-step relative to a fixed-gamma row of the same table, from the
+# `--durations` lines of CI logs: racing grid rows S-CBF 1.9 ms, OD-CBF 3.3 ms (it solves a
+# larger problem); racing_2opp card S-CBF 1.0 ms, its policy 1.4 ms (a forward pass per step).
+# Without the weights a short OD-CBF row passed for the cheap one and took 143 s.
+STEP_COST = {"od_cbf": 1.8, "policy": 1.4}
 
 
 def _cost(row: RecordedRow) -> float:
