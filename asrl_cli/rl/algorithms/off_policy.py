@@ -216,7 +216,7 @@ class ReplayBuffer:
         self.directory = directory
         tail = {"obs": (obs_dim,), "act": (act_dim,), "": ()}
         self._arrays: dict[str, np.ndarray] = {}
-        reopened = state is not None and directory is not None and self._reopen(tail, state)
+        reopened = state is not None and directory is not None and self._reopen(tail)
         if not reopened:
             self._create(tail)
         self.obs = torch.from_numpy(self._arrays["obs"])
@@ -249,14 +249,10 @@ class ReplayBuffer:
                 self._arrays[name] = np.lib.format.open_memmap(path, "w+", dtype, shape)
                 _reserve(path)
 
-    def _reopen(self, tail: dict[str, tuple[int, ...]], state: dict[str, Any]) -> bool:
+    def _reopen(self, tail: dict[str, tuple[int, ...]]) -> bool:
         """Map the saved files again; False (and nothing mapped) if any is missing or differs
         from this buffer's shape and dtype."""
         assert self.directory is not None
-        if int(state.get("rows", -1)) != self.rows or int(state.get("num_envs", -1)) != (
-            self.num_envs
-        ):
-            return False
         arrays = {}
         for name, (_, dtype) in self._FIELDS.items():
             path = self.directory / f"{name}.npy"
@@ -294,9 +290,7 @@ class ReplayBuffer:
         keys = sorted(self.finals)
         obs_dim = self.obs.shape[-1]
         values = torch.stack([self.finals[k] for k in keys]) if keys else torch.zeros(0, obs_dim)
-        return {
-            "rows": self.rows,
-            "num_envs": self.num_envs,
+        return {  # the ring's shape is the files' own, checked when they are reopened
             "row": self.row,
             "size": self.size,
             "final_keys": torch.tensor(keys, dtype=torch.int64),
