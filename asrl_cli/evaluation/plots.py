@@ -24,6 +24,11 @@ PANELS = (
     ("lambda", "Lagrange multiplier lambda"),
     ("gamma_mean", "gamma (mean, +- std)"),
 )
+NOT_LOGGED = {
+    "lambda": "none of these runs has a multiplier",
+    "gamma_mean": "none of these runs has a gamma head\n(no safety layer, or a fixed gamma)",
+}
+"""What an empty panel says, so that it does not read as a plotting failure."""
 
 
 def read_progress(run: Path) -> dict[str, np.ndarray]:
@@ -91,6 +96,10 @@ def plot_runs(runs: list[Path], out: Path, cost_limit: float | None = None) -> P
                 ax.fill_between(steps, mean - std, mean + std, alpha=0.15, color=line.get_color())
             ax.set_title(title, fontsize=10)
             ax.grid(alpha=0.3)
+    for ax, (key, _) in zip(axes.flat, PANELS, strict=True):
+        if key in NOT_LOGGED and not any(np.isfinite(line.get_ydata()).any() for line in ax.lines):
+            ax.text(0.5, 0.5, NOT_LOGGED[key], ha="center", va="center", transform=ax.transAxes)
+            ax.set_yticks([])
     if limit is not None:
         axes.flat[1].axhline(limit, color="k", ls="--", lw=1, label=f"cost limit {limit:g}")
     for ax in axes[1]:
