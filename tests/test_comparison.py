@@ -31,11 +31,14 @@ def test_moving_average_and_cumulative_cost() -> None:
     np.testing.assert_allclose(out["total"], [0.0, 1.0, 1.0, 2.0])
 
 
-def _fake_run(root: Path, scenario: str, algorithm: str, seed: int, rate: float) -> Path:
+def _fake_run(
+    root: Path, scenario: str, algorithm: str, seed: int, rate: float, overrides: tuple = ()
+) -> Path:
     """A run directory as the trainer leaves it (config, resolved scenario, episodes)."""
     run = root / scenario / algorithm / f"s{seed}"
     run.mkdir(parents=True)
-    (run / "scenario.yaml").write_text(load_scenario(scenario).text)
+    seeded = (f"training.seed={seed}", *overrides)
+    (run / "scenario.yaml").write_text(load_scenario(scenario, seeded).standalone_text())
     config = {"algorithm": {"name": algorithm}, "cost_limit": 0.25, "seed": seed}
     (run / "config.json").write_text(json.dumps(config))
     rng = np.random.default_rng(seed)
@@ -81,3 +84,27 @@ def test_runs_of_two_scenarios_are_not_averaged_as_seeds(tmp_path: Path) -> None
     assert "racing_2opp_nofilter_centerline: " in str(err.value)
     figure, rows = plot_comparison(runs[1:], tmp_path / "fig.png")  # one scenario: fine
     assert rows[0]["seeds"] == 1
+
+
+def test_runs_with_other_settings_are_not_averaged_as_seeds(tmp_path: Path) -> None:
+    """The same scenario trained with a ``--set`` is another experiment, not another seed;
+    the seed, the budget and runtime knobs are not settings."""
+    same = [
+        _fake_run(tmp_path / "a", "navigation_e2e", "asrl", 0, rate=0.3),
+        _fake_run(
+            tmp_path / "a",
+            "navigation_e2e",
+            "asrl",
+            1,
+            rate=0.3,
+            overrides=("training.total_steps=4096", "training.torch_threads=2"),
+        ),  # fmt: skip
+    ]
+    _, rows = plot_comparison(same, tmp_path / "fig.png")
+    assert rows[0]["seeds"] == 2
+    other = _fake_run(tmp_path / "b", "navigation_e2e", "asrl", 2, rate=0.3, overrides=(
+        "training.algorithm.steps_per_env=512",))  # fmt: skip
+    with pytest.raises(ValueError, match="trained with different settings") as err:
+        plot_comparison([*same, other], tmp_path / "fig.png")
+    assert f"{other}: steps_per_env=512" in str(err.value)
+    assert f"{same[0]}: steps_per_env=2048" in str(err.value)

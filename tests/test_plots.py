@@ -15,7 +15,7 @@ COLUMNS = ["update", "steps", "return_mean", "cost_mean", "lambda", "gamma_mean"
 
 def _run(root: Path, name: str, lam: str, gamma: str) -> Path:
     run = root / name
-    run.mkdir()
+    run.mkdir(parents=True)
     with open(run / "progress.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(COLUMNS)
@@ -53,3 +53,22 @@ def test_one_run_with_gamma_fills_the_panel(tmp_path, captured):
     assert all(texts == [] for texts in _panel_texts(fig))
     gamma_lines = [line.get_ydata() for line in fig.axes[3].lines]
     assert np.allclose(gamma_lines[0], 0.5) and np.isnan(gamma_lines[1]).all()
+
+
+def test_runs_trained_with_other_settings_are_separate_curves(tmp_path, captured):
+    """Seeds of one scenario share a curve; a run of it trained with a ``--set`` gets its own,
+    named by the setting that differs."""
+    from asrl_cli.scenario.registry import load_scenario
+
+    runs = []
+    for seed, extra in ((0, ()), (1, ()), (2, ("training.algorithm.lr=0.001",))):
+        run = _run(tmp_path / "navigation_e2e" / "asrl", f"s{seed}", "1.0", "0.5")
+        text = load_scenario("navigation_e2e", (f"training.seed={seed}", *extra)).standalone_text()
+        (run / "scenario.yaml").write_text(text)
+        runs.append(run)
+    plots.plot_runs(runs, tmp_path / "c.png")
+    labels = sorted(line.get_label() for line in captured[0].axes[0].lines)
+    assert labels == [
+        "navigation_e2e asrl [lr=0.0003] (2 runs)",
+        "navigation_e2e asrl [lr=0.001] (1 run)",
+    ]

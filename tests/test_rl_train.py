@@ -363,3 +363,15 @@ def test_missing_cost_is_a_clear_error(tmp_path: Path) -> None:
             tmp_path / "nocost",
             progress=False,
         )
+
+
+def test_resume_may_change_runtime_knobs_but_not_what_is_trained() -> None:
+    from asrl_cli.rl.trainer import _resolve_config
+
+    saved = toy_config()
+    longer = toy_config(total_steps=32_768, torch_threads=2, eval_episodes=3)
+    assert _resolve_config(saved, longer) == longer
+    assert _resolve_config(saved, None) == saved
+    with pytest.raises(ValueError, match=r"algorithm\.lr: 0\.001 -> 0\.002") as err:
+        _resolve_config(saved, toy_config(lr=2e-3, total_steps=32_768))
+    assert "total_steps" not in str(err.value).split(";")[0]  # only the real change is named

@@ -15,7 +15,7 @@ import csv
 import json
 import warnings
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from asrl_cli.envs.domains import DOMAINS  # noqa: E402
+from asrl_cli.evaluation import run_variants  # noqa: E402
 
 WINDOW = 100
 LABELS = {
@@ -50,6 +51,7 @@ class Run:
     returns: np.ndarray
     violations: np.ndarray  # 1.0 where the episode had any cost
     scenario: str = ""  # the scenario's name: one per (domain, algorithm) group
+    settings: dict = field(default_factory=dict)  # run_variants.settings_of its scenario
 
 
 def read_run(path: Path) -> Run:
@@ -70,6 +72,7 @@ def read_run(path: Path) -> Run:
         domain=spec.world.kind,
         algorithm=algorithm,
         scenario=spec.name,
+        settings=run_variants.settings_of(spec),
         cost_limit=float(config.get("cost_limit", 0.25)),
         steps=np.array([int(rows[i]["steps"]) for i in order], dtype=float),
         returns=np.array([float(rows[i]["return"]) for i in order]),
@@ -92,9 +95,9 @@ def curves(run: Run, grid: np.ndarray, window: int = WINDOW) -> dict[str, np.nda
 
 
 def group(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
-    """Runs by (domain, algorithm); the members are seeds of one scenario, so a variant
-    (e.g. racing_2opp_nofilter_centerline beside racing_2opp_nofilter) is refused rather than
-    averaged in."""
+    """Runs by (domain, algorithm); the members are seeds of one experiment, so a variant is
+    refused rather than averaged in: another scenario (racing_2opp_nofilter_centerline beside
+    racing_2opp_nofilter), or the same one trained with other settings (a ``--set``)."""
     out: dict[tuple[str, str], list[Run]] = defaultdict(list)
     for run in runs:
         out[(run.domain, run.algorithm)].append(run)
@@ -108,6 +111,16 @@ def group(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
             raise ValueError(
                 f"the {domain} {algorithm} runs come from {len(scenarios)} scenarios ({listing}); "
                 "a curve averages seeds of one scenario: report each scenario's runs separately"
+            )
+        keys = run_variants.differing([m.settings for m in members])
+        if keys:
+            listing = "; ".join(
+                f"{m.path}: {run_variants.describe(m.settings, keys)}" for m in members
+            )
+            raise ValueError(
+                f"the {domain} {algorithm} runs of {scenarios[0]} were trained with different "
+                f"settings ({listing}); a curve averages seeds of one experiment: report each "
+                "variant's runs separately"
             )
     return dict(out)
 

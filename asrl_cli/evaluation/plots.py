@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from asrl_cli.evaluation import run_variants  # noqa: E402
 from asrl_cli.outputs import save_figure  # noqa: E402
 
 PANELS = (
@@ -43,7 +44,9 @@ def read_progress(run: Path) -> dict[str, np.ndarray]:
 
 
 def _group(runs: list[Path]) -> dict[str, list[Path]]:
-    """Runs of the same scenario (name before the timestamp) are seeds of one curve."""
+    """Runs of the same scenario (name before the timestamp) are seeds of one curve, unless
+    they were trained with different settings: then each variant is its own curve, named by
+    what differs."""
     groups: dict[str, list[Path]] = defaultdict(list)
     for run in runs:
         config = run / "config.json"
@@ -57,7 +60,25 @@ def _group(runs: list[Path]) -> dict[str, list[Path]]:
                 label = f"{label} {algorithm}"
             label = data.get("extra", {}).get("label", label)
         groups[label].append(run)
-    return groups
+    return {
+        variant: members
+        for label, members in groups.items()
+        for variant, members in _split_variants(label, members).items()
+    }
+
+
+def _split_variants(label: str, runs: list[Path]) -> dict[str, list[Path]]:
+    """One group per set of settings among ``runs`` (see run_variants)."""
+    if len(runs) < 2 or not all((r / "scenario.yaml").is_file() for r in runs):
+        return {label: runs}
+    found = [run_variants.settings(r) for r in runs]
+    keys = run_variants.differing(found)
+    if not keys:
+        return {label: runs}
+    variants: dict[str, list[Path]] = defaultdict(list)
+    for run, run_settings in zip(runs, found, strict=True):
+        variants[f"{label} [{run_variants.describe(run_settings, keys)}]"].append(run)
+    return dict(variants)
 
 
 def plot_runs(runs: list[Path], out: Path, cost_limit: float | None = None) -> Path:

@@ -47,6 +47,7 @@ from asrl_cli.rl.checkpoint import (
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.normalize import ObsNormalizer
 from asrl_cli.rl.rollout import RolloutStats, env_seeds
+from asrl_cli.scenario.training import RUNTIME_FIELDS
 
 EVAL_ENV_INDEX = -1
 """``make_env`` is called with 0..num_envs-1 for the training envs and with this for the
@@ -104,18 +105,6 @@ training episodes, what their multiplier reads), ``update_epochs`` (epochs run b
 early stop), CPO's ``cpo_case`` / ``cpo_lambda`` / ``cpo_nu`` / ``cpo_accept_step`` (0: no
 step accepted), and the off-policy ``loss_q`` / ``loss_qc`` / ``q_mean`` / ``qc_mean`` /
 ``gradient_steps``. Columns an algorithm does not produce stay empty."""
-
-# config fields that may change when resuming (runtime knobs and the budget)
-_RESUMABLE_CHANGES = frozenset(
-    {
-        "total_steps",
-        "torch_threads",
-        "rollout_workers",
-        "eval_every_updates",
-        "eval_episodes",
-        "extra",
-    }
-)
 
 
 # ============================================================================================
@@ -346,12 +335,12 @@ def _resolve_config(saved: TrainConfig, given: TrainConfig | None) -> TrainConfi
         return saved
     saved_d, given_d = saved.flat(), given.flat()
     keys = sorted(set(saved_d) | set(given_d))
-    changed = [k for k in keys if saved_d.get(k) != given_d.get(k) and k not in _RESUMABLE_CHANGES]
+    changed = [k for k in keys if saved_d.get(k) != given_d.get(k) and k not in RUNTIME_FIELDS]
     if changed:
         details = ", ".join(f"{k}: {saved_d[k]!r} -> {given_d[k]!r}" for k in changed)
         raise ValueError(
             f"cannot resume with a different config ({details}); only "
-            f"{', '.join(sorted(_RESUMABLE_CHANGES))} may change. Pass config=None to resume "
+            f"{', '.join(sorted(RUNTIME_FIELDS))} may change. Pass config=None to resume "
             f"with the saved one."
         )
     return given

@@ -194,8 +194,21 @@ class TrainConfig(BaseModel):
         return {**data, **{f"algorithm.{k}": v for k, v in algorithm.items()}}
 
 
+RUNTIME_FIELDS = frozenset(
+    {
+        "total_steps",
+        "torch_threads",
+        "rollout_workers",
+        "eval_every_updates",
+        "eval_episodes",
+        "extra",
+    }
+)
+"""Fields of `training:` that a resumed run may change (runtime knobs and the budget): they do
+not change what is being trained, so runs that differ only in them are one experiment."""
+
 LEGACY_ASRL_KEYS = frozenset(AsrlConfig.model_fields) - {"name"}
 """ASRL keys that sat directly under `training:` before `training.algorithm` existed."""
 
 
-__all__ = ["LEGACY_ASRL_KEYS", "TrainConfig", "ValidationError"]
+__all__ = ["LEGACY_ASRL_KEYS", "RUNTIME_FIELDS", "TrainConfig", "ValidationError"]
