@@ -149,3 +149,51 @@ def test_a_cell_copied_to_another_checkout_is_the_same_scenario(tmp_path: Path) 
     )
     with pytest.raises(ValueError, match="another scenario text"):
         _check_same_scenario(tmp_path, load_scenario("navigation_e2e_nofilter"))
+
+
+def _status(out: Path, seeds: str, *extra: str):
+    return CliRunner().invoke(
+        app,
+        [
+            "train-grid", "navigation_e2e_nofilter", "--algorithms", "ppo_lag", "--seeds", seeds,
+            "--steps", "128", "--out", str(out), *TINY, *extra, "--status",
+        ],
+    )  # fmt: skip
+
+
+def test_status_tells_each_cell_state_and_trains_nothing(tmp_path: Path, monkeypatch) -> None:
+    from asrl_cli.commands._common import console
+
+    monkeypatch.setattr(console, "width", 100)  # the table's, whatever terminal runs the tests
+    out = tmp_path / "grid"
+    _grid_steps(out, 128)  # seed 0 done
+    cells = out / "navigation_e2e_nofilter" / "ppo_lag"
+    # seed 1: resumable after its first update, seed 2: failed, seed 3: new
+    (cells / "s1" / "checkpoints").mkdir(parents=True)
+    (cells / "s1" / "checkpoints" / "resume.pt").write_bytes(b"")
+    for name in ("scenario.yaml", "config.json"):
+        text = (cells / "s0" / name).read_text()
+        (cells / "s1" / name).write_text(text.replace("seed: 0", "seed: 1"))
+    header, first_update = (cells / "s0" / "progress.csv").read_text().splitlines()[:2]
+    (cells / "s1" / "progress.csv").write_text(f"{header}\n{first_update}\n")
+    (cells / "s2").mkdir()
+    (cells / "s2" / "error.txt").write_text("RuntimeError: solver exploded\n\ntraceback")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+
+    result = _status(out, "0,1,2,3")
+    assert result.exit_code == 0, result.output
+    table = [[c.strip() for c in line.split("│")[1:-1]] for line in result.output.splitlines()]
+    rows = {row[0]: row[1:3] for row in table if row and "ppo_lag/s" in row[0]}
+    prefix = "navigation_e2e_nofilter/ppo_lag/s"
+    assert rows[f"{prefix}0"] == ["done", "128 / 128"]
+    assert rows[f"{prefix}1"] == ["resumable", "64 / 128"]
+    assert rows[f"{prefix}2"] == ["failed", "0 / 128"]
+    assert rows[f"{prefix}3"] == ["new", "0 / 128"]
+    text = " ".join(result.output.split())  # rich wraps long lines
+    assert f"failed: {prefix}2: RuntimeError: solver exploded" in text
+    assert "1 done, 1 resumable, 1 failed, 1 new; 320 env steps left" in text
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing written
+
+    # a cell directory of another scenario text is refused, as a run would refuse it
+    refused = _status(out, "0", "--set", "world.n_agents=3")
+    assert refused.exit_code == 2 and "another scenario text" in refused.output

@@ -101,6 +101,14 @@ def train_grid(
     workers: Annotated[int, typer.Option(min=1, help="Runs at once (one process each).")] = 1,
     backend: BackendOption = Backend.local,
     set_: SetOption = None,
+    status: Annotated[
+        bool,
+        typer.Option(
+            "--status",
+            help="Show where each cell stands (done, resumable at N steps, failed, new; a cell "
+            "training now shows as resumable) and exit; trains nothing.",
+        ),
+    ] = False,
 ) -> None:
     """Train algorithms x seeds x scenarios as resumable cells: a finished run is not rerun,
     an interrupted one resumes from its checkpoint."""
@@ -113,6 +121,9 @@ def train_grid(
     except ValueError:
         raise ValueError(f"--seeds {seeds!r}: expected integers, e.g. 0,1,2") from None
     cells = build_cells(scenarios, names, seed_list, list(set_ or []), steps)
+    if status:
+        _print_grid_status(cells, out)
+        return
     table = Table(title=f"train-grid {out}")
     for col in ("scenario", "algorithm", "seed", "steps", "best return", "best cost", "run"):
         table.add_column(col, justify="right" if col in ("seed", "steps") else "left")
@@ -139,6 +150,30 @@ def train_grid(
             str(r.run_dir),
         )
     console.print(table)
+
+
+def _print_grid_status(cells, out: Path) -> None:
+    from asrl_cli.rl.train_grid import grid_status
+
+    found = grid_status(cells, out)
+    table = Table(title=f"train-grid {out}: status")
+    table.add_column("cell", no_wrap=True)  # <scenario>/<algorithm>/s<seed>
+    table.add_column("state")
+    table.add_column("env steps", justify="right", no_wrap=True)
+    table.add_column("wall", justify="right")
+    for s in found:
+        wall = f"{s.wall_s / 60:.1f} min" if s.wall_s > 0 else "-"
+        cell = str(s.run_dir.relative_to(out))
+        table.add_row(cell, s.state, f"{s.steps:,} / {s.total_steps:,}", wall)
+    console.print(table)
+    for s in found:
+        if s.error is not None:  # the next train-grid call reruns it, resuming if it can
+            console.print(f"failed: {s.run_dir.relative_to(out)}: {s.error}")
+    states = ("done", "resumable", "failed", "new")
+    counts = {state: sum(s.state == state for s in found) for state in states}
+    left = sum(max(s.total_steps - s.steps, 0) for s in found if s.state != "done")
+    summary = ", ".join(f"{n} {state}" for state, n in counts.items() if n)
+    console.print(f"{summary}; {left:,} env steps left")
 
 
 @user_errors

@@ -18,10 +18,12 @@ is the parallelism, and a run's results then do not depend on how many cells run
 
 from __future__ import annotations
 
+import csv
 import json
 import multiprocessing
 import os
 import traceback
+from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
@@ -288,17 +290,89 @@ def _check_same_scenario(run: Path, loaded: LoadedScenario) -> None:
         )
 
 
+@dataclass
+class CellStatus:
+    """Where one cell stands, read from its run directory without training.
+
+    :param state: ``done`` (``done.json``), ``failed`` (``error.txt`` of the last call; it
+        resumes from ``steps`` if that is above 0), ``resumable`` (``checkpoints/resume.pt``)
+        or ``new``.
+    :param steps: env steps reached (0: none saved).
+    :param total_steps: the cell's budget.
+    :param wall_s: training wall time so far.
+    :param error: the first line of ``error.txt`` for a failed cell.
+    """
+
+    cell: TrainCell
+    run_dir: Path
+    state: str
+    steps: int
+    total_steps: int
+    wall_s: float
+    error: str | None = None
+
+
+def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
+    """What `run_train_grid` would find in ``out``, cell by cell; writes nothing. A cell
+    directory of another scenario text is refused as it would be by a run."""
+    from asrl_cli.scenario.registry import load_scenario
+
+    found = []
+    for cell in cells:
+        loaded = load_scenario(cell.scenario, cell.all_overrides())
+        run = cell_run_dir(Path(out), cell, loaded.spec.name)
+        _check_same_scenario(run, loaded)
+        steps, wall_s = _last_progress(run)
+        error = run / "error.txt"
+        if (run / DONE).is_file():
+            done = _read_done(run)
+            state, steps, wall_s = "done", int(done.get("steps", steps)), done.get("wall_s", wall_s)
+        elif error.is_file():
+            state = "failed"
+        elif (run / "checkpoints" / "resume.pt").is_file():
+            state = "resumable"
+        else:
+            state, steps, wall_s = "new", 0, 0.0
+        found.append(
+            CellStatus(
+                cell=cell,
+                run_dir=run,
+                state=state,
+                steps=steps,
+                total_steps=loaded.spec.training.total_steps,
+                wall_s=float(wall_s),
+                error=error.read_text().splitlines()[0] if state == "failed" else None,
+            )
+        )
+    return found
+
+
+def _last_progress(run: Path) -> tuple[int, float]:
+    """(env steps, wall seconds) of the last update in ``progress.csv``; (0, 0) if none."""
+    progress = run / "progress.csv"
+    if not progress.is_file():
+        return 0, 0.0
+    with open(progress, newline="") as f:
+        tail = deque(csv.DictReader(f), maxlen=1)
+    if not tail:
+        return 0, 0.0
+    last = tail[0]
+    return int(float(last["steps"])), float(last["wall_s"])
+
+
 def _read_done(run: Path) -> dict[str, Any]:
     return json.loads((run / DONE).read_text())
 
 
 __all__ = [
     "DONE",
+    "CellStatus",
     "TrainCell",
     "TrainCellResult",
     "TrainCellsFailed",
     "build_cells",
     "cell_run_dir",
+    "grid_status",
     "run_train_grid",
     "run_training_cell",
 ]
