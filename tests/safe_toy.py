@@ -64,3 +64,17 @@ def make_speed_toy(index: int) -> gym.Env:
 
 def make_terminating_speed_toy(index: int) -> gym.Env:
     return SpeedHazardEnv(end_on_cost=True)
+
+
+class BreaksAt(gym.Wrapper):
+    """An env that raises in its ``after``-th step: a failure inside a worker process."""
+
+    def __init__(self, env: gym.Env, after: int) -> None:
+        super().__init__(env)
+        self.after, self.steps = after, 0
+
+    def step(self, action: np.ndarray) -> Any:
+        self.steps += 1
+        if self.steps >= self.after:
+            raise RuntimeError(f"toy env broke at step {self.steps}")
+        return self.env.step(action)

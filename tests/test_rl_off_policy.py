@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from safe_toy import SpeedHazardEnv, make_speed_toy
+from safe_toy import BreaksAt, SpeedHazardEnv, make_speed_toy
 
 from asrl_cli.outputs import NoSpace
 from asrl_cli.rl import LoadedPolicy, TrainConfig, train
@@ -307,3 +307,55 @@ def test_resume_after_kill_9(name: str, tmp_path: Path) -> None:
         assert (run / "checkpoints" / "replay" / "obs.npy").exists()
         resumed = rows[result.start_update]
         assert float(resumed["gradient_steps"]) == cfg.algorithm.steps_per_epoch // 2
+
+
+# --- rollout workers: one message pair per chunk of steps ---------------------------------
+def _chunked(name: str, **changes: Any) -> TrainConfig:
+    """tiny() collected in chunks of 8 steps of each env (32 per env and epoch)."""
+    return tiny(name, total_steps=192, **changes).replace(algorithm={"chunk_steps": 8})
+
+
+def _trace(result) -> list[dict[str, Any]]:
+    keys = ("loss_q", "loss_qc", "loss_pi", "lambda", "return_mean", "cost_mean", "episodes")
+    return [{k: r[k] for k in keys} for r in result.history]
+
+
+def test_step_workers_one_equals_in_process_two_reproduce(tmp_path: Path) -> None:
+    """W = 1 gives the in-process bytes ("auto" collects in-process); W = 2 repeats itself
+    and differs from in-process only by its per-worker action noise."""
+    from test_rl_workers import _children
+
+    before = set(_children())
+    runs = {
+        label: train(
+            make_speed_toy, _chunked("td3_lag", rollout_workers=w), tmp_path / label, progress=False
+        )  # fmt: skip
+        for label, w in (("w0", 0), ("auto", "auto"), ("w1", 1), ("w2a", 2), ("w2b", 2))
+    }
+    traces = {label: _trace(run) for label, run in runs.items()}
+    assert traces["w0"][-1]["loss_q"] == traces["w0"][-1]["loss_q"]  # learned (not NaN)
+    assert traces["w1"] == traces["w0"] == traces["auto"]
+    assert traces["w2a"] == traces["w2b"]
+    assert traces["w2a"] != traces["w0"]
+    episodes = {label: _rows(tmp_path / label / "training_episodes.csv") for label in runs}
+    assert episodes["w1"] == episodes["w0"] and episodes["w2a"] == episodes["w2b"]
+    assert set(_children()) == before  # every worker closed
+
+
+def broken_second_env(index: int) -> gym.Env:
+    """make_env whose env 1 (worker 1 of 2) raises in its 50th step."""
+    return BreaksAt(SpeedHazardEnv(), 50) if index == 1 else SpeedHazardEnv()
+
+
+def test_a_step_worker_failure_stops_the_run_with_its_traceback(tmp_path: Path) -> None:
+    from test_rl_workers import _children
+
+    from asrl_cli.rl.workers import RolloutWorkerError
+
+    before = set(_children())
+    cfg = _chunked("ddpg_lag", rollout_workers=2)
+    with pytest.raises(RolloutWorkerError, match="(?s)worker 1 .*Traceback.*broke at step 50"):
+        train(broken_second_env, cfg, tmp_path / "run", progress=False)
+    assert set(_children()) == before  # both workers are gone, not only the failed one
+    # the first epoch (32 steps per env) was saved before the failure in the second
+    assert [r["update"] for r in _rows(tmp_path / "run" / "progress.csv")] == ["1"]

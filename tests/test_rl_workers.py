@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from safe_toy import BreaksAt
 from test_rl_train import ToyHazardEnv, make_toy, read_progress, toy_config
 
 from asrl_cli.rl import ActorCritic, ObsNormalizer, RewardScaler, train
@@ -23,7 +24,7 @@ from asrl_cli.rl.checkpoint import load_resume
 from asrl_cli.rl.frame_stack import FrameStack
 from asrl_cli.rl.model import RolloutPolicy, gaussian_log_prob
 from asrl_cli.rl.rollout import LocalRollout, env_seeds
-from asrl_cli.rl.workers import RolloutWorkerError, RolloutWorkers
+from asrl_cli.rl.workers import RolloutWorkerError, RolloutWorkers, WorkerPool
 
 LOSSES = ("loss_pi", "loss_v", "loss_vc", "entropy", "approx_kl", "lambda", "return_mean")
 
@@ -179,19 +180,7 @@ class FailingToy:
         self.index, self.after = index, after
 
     def __call__(self, index: int) -> gym.Env:
-        return _Failing(self.after) if index == self.index else ToyHazardEnv()
-
-
-class _Failing(ToyHazardEnv):
-    def __init__(self, after: int) -> None:
-        super().__init__()
-        self.after, self.steps = after, 0
-
-    def step(self, action: np.ndarray) -> Any:
-        self.steps += 1
-        if self.steps >= self.after:
-            raise RuntimeError(f"toy env broke at step {self.steps}")
-        return super().step(action)
+        return BreaksAt(ToyHazardEnv(), self.after) if index == self.index else ToyHazardEnv()
 
 
 def test_worker_failure_stops_the_run_and_resume_continues(
@@ -240,15 +229,15 @@ def test_ctrl_c_terminates_the_workers(
     """Ctrl-C while the workers collect the second rollout: the run stops and no worker is
     left. The signal is raised from the trainer's wait itself, not by a timer, so it cannot
     land in some library's lazy import (where a bare except may swallow it)."""
-    real, calls = RolloutWorkers._gather, []
+    real, calls = WorkerPool.gather, []
 
-    def gather(self: RolloutWorkers, *args: Any, **kwargs: Any) -> Any:
+    def gather(self: WorkerPool, *args: Any, **kwargs: Any) -> Any:
         calls.append(args)
         if len(calls) == 3:  # "ready", the first rollout, then during the second
             signal.raise_signal(signal.SIGINT)
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(RolloutWorkers, "_gather", gather)
+    monkeypatch.setattr(WorkerPool, "gather", gather)
     _default_ctrl_c()
     cfg = toy_config(total_steps=10_000_000, rollout_workers=2, eval_episodes=0)
     with pytest.raises(KeyboardInterrupt):

@@ -42,8 +42,9 @@ import signal
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -94,130 +95,33 @@ def _sigint_blocked() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _worker(
-    conn: Connection,
-    index: int,
-    parent_pid: int,
-    make_env: Callable[[int], gym.Env],
-    bounds: tuple[int, int],
-    seeds: list[int],
-    config: dict[str, Any],
-    heads: dict[str, int],
-    dims: tuple[int, int, int, int, int],
-    gamma_slice: slice,
-    spaces: tuple[gym.Space, gym.Space],
-    shared: Any,
-) -> None:
-    """A worker process: build the share's envs and the network, then serve ``collect``."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the trainer
-    die_with_parent(parent_pid)
-    torch.set_num_threads(1)
-    runner: EnvRunner | None = None
-    try:
-        cfg = TrainConfig.from_dict(config)
-        a, b = bounds
-        from asrl_cli.rl.algorithms.base import training_env  # it imports this module
+class WorkerPool:
+    """``W`` spawned worker processes with one pipe each, the part every kind of worker
+    shares: start-up (SIGINT blocked, the parent's death followed), messages in worker order,
+    failures as ``RolloutWorkerError`` with the worker's traceback, close and terminate.
 
-        envs = [training_env(make_env, cfg, i) for i in range(a, b)]
-        for k, env in enumerate(envs):
-            check_spaces(env, a + k, spaces)
-        runner = EnvRunner(envs, seeds, gamma_slice, first=a)
-        flat = np.frombuffer(shared, dtype=np.float32)
-        buf = RolloutBuffer.from_flat(flat, *dims).columns(a, b)
-        conn.send(("ready", None))
-        while True:
-            try:
-                message = conn.recv()
-            except EOFError:  # the trainer is gone
-                return
-            if message[0] == "close":
-                runner.close()
-                runner = None
-                conn.send(("closed", None))
-                return
-            _, update, policy, normalizer, reward_scaler = message
-            rng = rollout_generator(cfg.seed, index, update)
-            result = runner.collect(policy, buf, normalizer, reward_scaler, rng)
-            conn.send(("done", result))
-    except Exception:
-        try:
-            conn.send(("error", traceback.format_exc()))
-        except (BrokenPipeError, EOFError, OSError):
-            pass
-    finally:
-        if runner is not None:
-            try:
-                runner.close()
-            except Exception:  # already failing; the trainer reports the first error
-                pass
+    A worker runs ``serve(conn, index, parent_pid, build, *args)``: ``build(*args)`` returns a
+    ``WorkerServer`` whose ``ready`` payload the pool collects at start; every later message but
+    ``("close",)`` goes to its ``handle``, whose return value is sent back as ``("done", ...)``.
 
-
-class RolloutWorkers:
-    """``W`` worker processes that together fill one ``RolloutBuffer`` (in shared memory) per
-    update; the same interface as ``asrl_cli.rl.rollout.LocalRollout``.
-
-    :param make_env: the trainer's ``make_env`` (must be picklable: a module-level function
-        or an object such as ``asrl_cli.rl.session.ScenarioEnvs``); called in the workers.
-    :param config: the run's config (frame stack, network, steps per env, seed).
-    :param workers: number of processes (1..num_envs).
-    :param seeds: first reset seed of every env.
-    :param heads: ordered action heads.
-    :param obs_dim: stacked observation size.
-    :param act_dim: action size.
-    :param gamma_slice: gamma head in the action vector.
-    :param spaces: ``(observation_space, action_space)`` every env must have.
+    :param build: module-level factory of the worker's server (runs in the worker).
+    :param args: ``build``'s arguments per worker.
+    :param bounds: each worker's env range ``[a, b)`` (for messages).
     """
 
     def __init__(
-        self,
-        make_env: Callable[[int], gym.Env],
-        config: TrainConfig,
-        workers: int,
-        seeds: Sequence[int],
-        heads: dict[str, int],
-        obs_dim: int,
-        act_dim: int,
-        gamma_slice: slice,
-        spaces: tuple[gym.Space, gym.Space],
+        self, build: Callable[..., Any], args: Sequence[tuple], bounds: Sequence[tuple[int, int]]
     ) -> None:
-        n = config.num_envs
-        if not 1 <= workers <= n:
-            raise ValueError(f"rollout workers must be in 1..num_envs={n}, got {workers}")
-        try:
-            pickle.dumps(make_env)
-        except Exception as err:
-            raise TypeError(
-                f"training.rollout_workers needs a picklable make_env (a module-level function "
-                f"or an object like asrl_cli.rl.session.ScenarioEnvs), got {make_env!r}: {err}"
-            ) from None
-        self.seed = config.seed
-        self.bounds = share_bounds(n, workers)
-        dims = (config.steps_per_env, n, obs_dim, act_dim, gamma_slice.stop - gamma_slice.start)
-        ctx = mp.get_context("spawn")
-        self._shared = ctx.RawArray("f", RolloutBuffer.size(*dims))
-        self.buffer = RolloutBuffer.from_flat(np.frombuffer(self._shared, dtype=np.float32), *dims)
+        self.bounds = list(bounds)
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
+        ctx = mp.get_context("spawn")
         try:
-            for w, (a, b) in enumerate(self.bounds):
+            for w, worker_args in enumerate(args):
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(
-                    target=_worker,
-                    args=(
-                        child,
-                        w,
-                        os.getpid(),
-                        make_env,
-                        (a, b),
-                        [int(s) for s in seeds[a:b]],
-                        config.to_dict(),
-                        dict(heads),
-                        dims,
-                        gamma_slice,
-                        tuple(spaces),
-                        self._shared,
-                    ),
+                    target=serve,
+                    args=(child, w, os.getpid(), build, *worker_args),
                     name=f"asrl-rollout-{w}",
                     daemon=True,
                 )
@@ -228,41 +132,24 @@ class RolloutWorkers:
                 with _sigint_blocked():  # the worker inherits the mask (see _sigint_blocked)
                     proc.start()
                 child.close()
-            self._gather("ready")
+            self.ready: list[Any] = self.gather("ready")
         except BaseException:
             self.terminate()
             raise
 
-    def collect(
-        self,
-        agent: ActorCritic,
-        normalizer: ObsNormalizer,
-        reward_scaler: RewardScaler | None,
-        update: int,
-    ) -> RolloutStats:
-        """One rollout into ``self.buffer``; merges the statistics into the trainer's."""
-        start = time.perf_counter()
-        policy = RolloutPolicy(agent)
+    def send(self, w: int, message: tuple) -> None:
+        """Send to worker ``w``; a worker that died since its last reply raises."""
         try:
-            for w, (conn, (a, b)) in enumerate(zip(self._conns, self.bounds, strict=True)):
-                share = None if reward_scaler is None else reward_scaler.share(a, b)
-                try:
-                    conn.send(("collect", update, policy, normalizer, share))
-                except OSError:  # BrokenPipeError: it died since the last update
-                    self._procs[w].join(timeout=1.0)
-                    raise RolloutWorkerError(
-                        f"rollout worker {w} (envs {a}..{b - 1}) died between updates "
-                        f"(exit code {self._procs[w].exitcode})"
-                    ) from None
-            results: list[ShareResult] = self._gather("done")
-        except BaseException:
-            self.terminate()
-            raise
-        stats = merge_shares(results, self.bounds, self.buffer, normalizer, reward_scaler)
-        stats.rollout_s = time.perf_counter() - start
-        return stats
+            self._conns[w].send(message)
+        except OSError:  # BrokenPipeError
+            a, b = self.bounds[w]
+            self._procs[w].join(timeout=1.0)
+            raise RolloutWorkerError(
+                f"rollout worker {w} (envs {a}..{b - 1}) died between updates "
+                f"(exit code {self._procs[w].exitcode})"
+            ) from None
 
-    def _gather(self, kind: str) -> list[Any]:
+    def gather(self, kind: str) -> list[Any]:
         """Every worker's reply, in worker order; the first failure raises."""
         replies: list[Any] = [None] * len(self._conns)
         pending = {conn: w for w, conn in enumerate(self._conns)}
@@ -320,4 +207,202 @@ class RolloutWorkers:
         self._conns, self._procs = [], []
 
 
-__all__ = ["RolloutWorkerError", "RolloutWorkers", "resolve_workers"]
+class WorkerServer(Protocol):
+    """What ``serve`` runs in a worker: the ``ready`` payload, one reply per message, close."""
+
+    ready: Any
+
+    def handle(self, message: tuple) -> Any: ...
+
+    def close(self) -> None: ...
+
+
+def serve(
+    conn: Connection, index: int, parent_pid: int, build: Callable[..., WorkerServer], *args: Any
+) -> None:
+    """A worker process's main: build the server, then answer messages until ``close``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the trainer
+    die_with_parent(parent_pid)
+    torch.set_num_threads(1)
+    server: WorkerServer | None = None
+    try:
+        server = build(index, *args)
+        conn.send(("ready", server.ready))
+        while True:
+            try:
+                message = conn.recv()
+            except EOFError:  # the trainer is gone
+                return
+            if message[0] == "close":
+                server.close()
+                server = None
+                conn.send(("closed", None))
+                return
+            conn.send(("done", server.handle(message)))
+    except Exception:
+        try:
+            conn.send(("error", traceback.format_exc()))
+        except (BrokenPipeError, EOFError, OSError):
+            pass
+    finally:
+        if server is not None:
+            try:
+                server.close()
+            except Exception:  # already failing; the trainer reports the first error
+                pass
+
+
+@dataclass(frozen=True)
+class EnvShare:
+    """What a worker needs to build its envs: the trainer's ``make_env`` (picklable), its env
+    range ``[a, b)`` and their first reset seeds, the run's config and the spaces every env
+    must have."""
+
+    make_env: Callable[[int], gym.Env]
+    bounds: tuple[int, int]
+    seeds: list[int]
+    config: dict[str, Any]
+    spaces: tuple[gym.Space, gym.Space]
+
+    def build(self) -> tuple[TrainConfig, list[gym.Env]]:
+        """In the worker: the run's config and the share's checked, frame-stacked envs."""
+        from asrl_cli.rl.algorithms.base import training_env  # it imports this module
+
+        cfg = TrainConfig.from_dict(self.config)
+        a, b = self.bounds
+        envs = [training_env(self.make_env, cfg, i) for i in range(a, b)]
+        for k, env in enumerate(envs):
+            check_spaces(env, a + k, self.spaces)
+        return cfg, envs
+
+
+def env_shares(
+    make_env: Callable[[int], gym.Env],
+    config: TrainConfig,
+    workers: int,
+    seeds: Sequence[int],
+    spaces: tuple[gym.Space, gym.Space],
+) -> list[EnvShare]:
+    """The ``workers`` near-equal shares of the run's envs (``share_bounds``)."""
+    n = config.num_envs
+    try:
+        pickle.dumps(make_env)
+    except Exception as err:
+        raise TypeError(
+            f"training.rollout_workers needs a picklable make_env (a module-level function "
+            f"or an object like asrl_cli.rl.session.ScenarioEnvs), got {make_env!r}: {err}"
+        ) from None
+    if not 1 <= workers <= n:
+        raise ValueError(f"rollout workers must be in 1..num_envs={n}, got {workers}")
+    return [
+        EnvShare(make_env, (a, b), [int(s) for s in seeds[a:b]], config.to_dict(), tuple(spaces))
+        for a, b in share_bounds(n, workers)
+    ]
+
+
+class _RolloutServer:
+    """A rollout worker: its share's envs, serving ``collect`` into the shared buffer."""
+
+    def __init__(
+        self,
+        index: int,
+        share: EnvShare,
+        dims: tuple[int, int, int, int, int],
+        gamma_slice: slice,
+        shared: Any,
+    ) -> None:
+        self.index = index
+        self.cfg, envs = share.build()
+        a, b = share.bounds
+        self.runner = EnvRunner(envs, share.seeds, gamma_slice, first=a)
+        flat = np.frombuffer(shared, dtype=np.float32)
+        self.buf = RolloutBuffer.from_flat(flat, *dims).columns(a, b)
+        self.ready = None
+
+    def handle(self, message: tuple) -> ShareResult:
+        _, update, policy, normalizer, reward_scaler = message
+        rng = rollout_generator(self.cfg.seed, self.index, update)
+        return self.runner.collect(policy, self.buf, normalizer, reward_scaler, rng)
+
+    def close(self) -> None:
+        self.runner.close()
+
+
+class RolloutWorkers:
+    """``W`` worker processes that together fill one ``RolloutBuffer`` (in shared memory) per
+    update; the same interface as ``asrl_cli.rl.rollout.LocalRollout``.
+
+    :param make_env: the trainer's ``make_env`` (must be picklable: a module-level function
+        or an object such as ``asrl_cli.rl.session.ScenarioEnvs``); called in the workers.
+    :param config: the run's config (frame stack, network, steps per env, seed).
+    :param workers: number of processes (1..num_envs).
+    :param seeds: first reset seed of every env.
+    :param heads: ordered action heads.
+    :param obs_dim: stacked observation size.
+    :param act_dim: action size.
+    :param gamma_slice: gamma head in the action vector.
+    :param spaces: ``(observation_space, action_space)`` every env must have.
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[[int], gym.Env],
+        config: TrainConfig,
+        workers: int,
+        seeds: Sequence[int],
+        heads: dict[str, int],
+        obs_dim: int,
+        act_dim: int,
+        gamma_slice: slice,
+        spaces: tuple[gym.Space, gym.Space],
+    ) -> None:
+        n = config.num_envs
+        shares = env_shares(make_env, config, workers, seeds, spaces)
+        self.seed = config.seed
+        self.bounds = [share.bounds for share in shares]
+        dims = (config.steps_per_env, n, obs_dim, act_dim, gamma_slice.stop - gamma_slice.start)
+        self._shared = mp.get_context("spawn").RawArray("f", RolloutBuffer.size(*dims))
+        self.buffer = RolloutBuffer.from_flat(np.frombuffer(self._shared, dtype=np.float32), *dims)
+        args = [(share, dims, gamma_slice, self._shared) for share in shares]
+        self.pool = WorkerPool(_RolloutServer, args, self.bounds)
+
+    def collect(
+        self,
+        agent: ActorCritic,
+        normalizer: ObsNormalizer,
+        reward_scaler: RewardScaler | None,
+        update: int,
+    ) -> RolloutStats:
+        """One rollout into ``self.buffer``; merges the statistics into the trainer's."""
+        start = time.perf_counter()
+        policy = RolloutPolicy(agent)
+        try:
+            for w, (a, b) in enumerate(self.bounds):
+                share = None if reward_scaler is None else reward_scaler.share(a, b)
+                self.pool.send(w, ("collect", update, policy, normalizer, share))
+            results: list[ShareResult] = self.pool.gather("done")
+        except BaseException:
+            self.terminate()
+            raise
+        stats = merge_shares(results, self.bounds, self.buffer, normalizer, reward_scaler)
+        stats.rollout_s = time.perf_counter() - start
+        return stats
+
+    def close(self) -> None:
+        self.pool.close()
+
+    def terminate(self) -> None:
+        self.pool.terminate()
+
+
+__all__ = [
+    "RolloutWorkerError",
+    "RolloutWorkers",
+    "WorkerPool",
+    "WorkerServer",
+    "EnvShare",
+    "env_shares",
+    "resolve_workers",
+    "serve",
+]

@@ -362,8 +362,9 @@ class _OffPolicyBaseline(_Algorithm):
         ge=1,
         le=limits.MAX_BATCH,
         description="Steps of every env collected with the actor frozen before their gradient "
-        "steps are taken (the replay ratio is kept). 1 = OmniSafe (act, step, update); larger "
-        "chunks send one message per chunk to rollout workers.",
+        "steps are taken (the replay ratio is kept). 1 = OmniSafe (act, step, update); with "
+        "training.rollout_workers, each worker steps a chunk of its envs per message, so "
+        "workers pay only with chunks of tens of steps.",
     )
     actor_hidden: Hidden = Field((256, 256), description="Actor MLP (OmniSafe).")
     critic_hidden: Hidden = Field((256, 256), description="Critic MLPs (OmniSafe).")

@@ -83,9 +83,10 @@ class TrainConfig(BaseModel):
         0,
         description="Processes that each collect the rollout of num_envs/W envs with their own "
         "copy of the policy, one message per update (off-policy: per chunk): 0 = in the "
-        "trainer's process, N = N processes (at most num_envs), auto = min(num_envs, CPU count). "
-        "Results are reproducible for a given seed and W; 1 equals 0. Measured speed: "
-        "asrl_cli/rl/README.md.",
+        "trainer's process, N = N processes (at most num_envs), auto = min(num_envs, CPU count) "
+        "(off-policy: 0, since a message per step of OmniSafe's chunk_steps 1 costs more than "
+        "it saves). Results are reproducible for a given seed and W; 1 equals 0. Measured "
+        "speed: asrl_cli/rl/README.md.",
     )
     extra: dict[str, Any] = Field(default_factory=dict, description="Free metadata for the card.")
 

@@ -5,8 +5,9 @@ them (``../shared/baselines-notes.md`` 2.2):
   ratio of OmniSafe) acts with the deterministic actor plus Gaussian noise, clipped to [-1, 1];
   until ``start_learning_steps`` the actions are uniform and nothing is learned. With
   ``chunk_steps = K`` the actor stays frozen for K steps of every env and their gradient steps
-  follow (K = 1 is OmniSafe's loop). An "update" of the training loop is one epoch of
-  ``steps_per_epoch`` env steps.
+  follow (K = 1 is OmniSafe's loop); ``training.rollout_workers = W`` steps the envs in W
+  processes, one message per chunk (``asrl_cli/rl/off_policy_collect.py``). An "update" of the
+  training loop is one epoch of ``steps_per_epoch`` env steps.
 * **replay**: ``ReplayBuffer``, a ring per env; a transition's next observation is the next
   row's (the reset observation after an episode ended, which only a termination masks), except
   for truncations, whose final observation is kept aside: truncations bootstrap, terminations do
@@ -51,7 +52,8 @@ from asrl_cli.rl.algorithms.base import Iteration, TrainContext, training_env
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.multipliers import CostWindow, GradientLagrangian
 from asrl_cli.rl.normalize import ObsNormalizer, StepNormalizer
-from asrl_cli.rl.rollout import RolloutStats, check_spaces, rollout_generator
+from asrl_cli.rl.off_policy_collect import LocalSteps, StepWorkers
+from asrl_cli.rl.rollout import RolloutStats, check_spaces
 
 _ACT = {"relu": nn.ReLU, "tanh": nn.Tanh}
 
@@ -373,61 +375,6 @@ def _reserve(path: Path) -> None:
 # ============================================================================================
 # collection
 # ============================================================================================
-class StepCollector:
-    """Steps the training envs one vector step at a time, in this process.
-
-    :param envs: frame-stacked envs.
-    :param seeds: first reset seed per env.
-    """
-
-    def __init__(self, envs: list[gym.Env], seeds: list[int]) -> None:
-        self.envs = envs
-        self.obs = np.stack(
-            [
-                np.asarray(e.reset(seed=int(s))[0], dtype=np.float32)
-                for e, s in zip(envs, seeds, strict=True)
-            ]
-        )
-        n = len(envs)
-        self.ep_return, self.ep_cost = np.zeros(n), np.zeros(n)
-        self.ep_length = np.zeros(n, dtype=np.int64)
-        self.env_s = 0.0
-
-    def step(self, actions: np.ndarray, stats: RolloutStats, steps_into_update: int):
-        """Step every env; returns ``(reward, cost, terminated, truncated, next_obs, finals,
-        summed costs of the episodes that ended)`` and appends those episodes to ``stats``."""
-        n = len(self.envs)
-        reward, cost = np.zeros(n), np.zeros(n)
-        term, trunc = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        finals: dict[int, np.ndarray] = {}
-        ended: list[float] = []
-        t0 = time.perf_counter()
-        for k, env in enumerate(self.envs):
-            o, r, terminated, truncated, info = env.step(actions[k])
-            c = float(info["cost"])
-            reward[k], cost[k], term[k], trunc[k] = r, c, terminated, truncated
-            self.ep_return[k] += r
-            self.ep_cost[k] += c
-            self.ep_length[k] += 1
-            if terminated or truncated:
-                stats.episode_returns.append(float(self.ep_return[k]))
-                stats.episode_costs.append(float(self.ep_cost[k]))
-                stats.episode_lengths.append(int(self.ep_length[k]))
-                stats.episode_end_steps.append(steps_into_update)
-                ended.append(float(self.ep_cost[k]))
-                self.ep_return[k] = self.ep_cost[k] = self.ep_length[k] = 0
-                if truncated and not terminated:
-                    finals[k] = np.asarray(o, dtype=np.float32)
-                o, _ = env.reset()
-            self.obs[k] = o
-        self.env_s += time.perf_counter() - t0
-        return reward, cost, term, trunc, self.obs.copy(), finals, ended
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-
 # ============================================================================================
 # the algorithm
 # ============================================================================================
@@ -467,7 +414,7 @@ class OffPolicyLagrangian:
         self.buffer: ReplayBuffer | None = None  # built by start(), after a resume's state
         self._replay_state: dict[str, Any] | None = None
         self.gradient_steps = 0  # OmniSafe's update_count (policy delay)
-        self.collector: StepCollector | None = None
+        self.collector: LocalSteps | StepWorkers | None = None
 
     # --- construction shared with LoadedPolicy ---------------------------------------------
     @classmethod
@@ -491,15 +438,20 @@ class OffPolicyLagrangian:
     # --- the loop's calls -------------------------------------------------------------------
     def start(self, seeds: list[int]) -> None:
         cfg, ctx = self.config, self.context
-        if isinstance(cfg.rollout_workers, int) and cfg.rollout_workers > 0:
-            raise ValueError(
-                f"{self.name} collects in the trainer's process (its cost is the gradient "
-                "steps, one per vector-env step): set training.rollout_workers to 0 or auto"
+        spaces = (ctx.observation_space, ctx.action_space)
+        # "auto" collects here: with OmniSafe's chunk of one step a message per vector step
+        # would cost more than the env steps it moves (off_policy_collect)
+        workers = 0 if cfg.rollout_workers == "auto" else int(cfg.rollout_workers)
+        if workers == 0:
+            envs = [training_env(ctx.make_env, cfg, i) for i in range(cfg.num_envs)]
+            for i, env in enumerate(envs):
+                check_spaces(env, i, spaces)
+            noise = cfg.algorithm.exploration_noise
+            self.collector = LocalSteps(envs, seeds, cfg.seed, noise, ctx.act_dim)
+        else:
+            self.collector = StepWorkers(
+                ctx.make_env, cfg, workers, seeds, self.actor, ctx.act_dim, spaces
             )
-        envs = [training_env(ctx.make_env, cfg, i) for i in range(cfg.num_envs)]
-        for i, env in enumerate(envs):
-            check_spaces(env, i, (ctx.observation_space, ctx.action_space))
-        self.collector = StepCollector(envs, seeds)
         directory = None if ctx.state_dir is None else ctx.state_dir / "replay"
         self.buffer = ReplayBuffer(
             cfg.algorithm.buffer_size,
@@ -522,34 +474,37 @@ class OffPolicyLagrangian:
         cfg, algo = self.config, self.config.algorithm
         n = cfg.num_envs
         per_env = cfg.steps_per_env
-        rng = rollout_generator(cfg.seed, 0, update)
         stats = RolloutStats()
         t_start = time.perf_counter()
-        self.collector.env_s = 0.0
         learn_s = 0.0
         sums = {"loss_q": 0.0, "loss_qc": 0.0, "q_mean": 0.0, "qc_mean": 0.0, "loss_pi": 0.0}
         critic_steps = actor_steps = 0
         first_step = (update - 1) * cfg.batch_size  # env steps before this epoch
         warm = update - 1 > algo.warmup_epochs  # lambda learns after warmup_epochs epochs
+        env_s = 0.0
         for chunk_start in range(0, per_env, algo.chunk_steps):
             # 1. collect chunk_steps vector steps with the actor frozen
-            samples = []
-            for t in range(chunk_start, chunk_start + algo.chunk_steps):
-                step = first_step + t * n  # OmniSafe's step counter for the warm-up test
-                random_phase = step <= algo.start_learning_steps
-                obs = self.collector.obs
-                if random_phase:
-                    actions = rng.uniform(-1.0, 1.0, size=(n, self.context.act_dim))
-                else:
-                    actions = self._explore(obs, rng)
-                actions = actions.astype(np.float32)
-                reward, cost, term, trunc, next_obs, finals, ended = self.collector.step(
-                    actions, stats, (t + 1) * n
-                )
+            # (OmniSafe's step counter for the warm-up test: env steps before each one)
+            samples = [
+                first_step + t * n for t in range(chunk_start, chunk_start + algo.chunk_steps)
+            ]
+            chunk = self.collector.collect(
+                self.actor, update, [step <= algo.start_learning_steps for step in samples]
+            )
+            for t in range(algo.chunk_steps):
+                cost = chunk.cost[t]
                 stored_cost = cost if self.cost_norm is None else self.cost_norm(cost)
-                self.buffer.add(actions, reward, stored_cost, term, trunc, next_obs, finals)
-                self.window.extend(ended)
-                samples.append(step)
+                self.buffer.add(
+                    chunk.actions[t], chunk.reward[t], stored_cost, chunk.terminated[t],
+                    chunk.truncated[t], chunk.next_obs[t], chunk.finals[t],
+                )  # fmt: skip
+            for t, _, ep_return, ep_cost, length in chunk.episodes:
+                stats.episode_returns.append(ep_return)
+                stats.episode_costs.append(ep_cost)
+                stats.episode_lengths.append(length)
+                stats.episode_end_steps.append((chunk_start + t + 1) * n)
+                self.window.extend([ep_cost])
+            env_s += chunk.env_s
             # 2. their gradient steps, and lambda after each sample once warm
             t_learn = time.perf_counter()
             for step in samples:
@@ -567,7 +522,7 @@ class OffPolicyLagrangian:
                     self.lagrange.update(self.window.value())
             learn_s += time.perf_counter() - t_learn
         stats.rollout_s = time.perf_counter() - t_start - learn_s
-        stats.env_s = self.collector.env_s
+        stats.env_s = env_s
         j_c = self.window.value()
         row = {
             "lambda": self.lagrange.lam,
@@ -580,12 +535,6 @@ class OffPolicyLagrangian:
             },
         }
         return Iteration(stats, row, learn_s)
-
-    def _explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        with torch.no_grad():
-            action = self.actor(torch.from_numpy(obs)).numpy()
-        noise = rng.standard_normal(action.shape).astype(np.float32)
-        return np.clip(action + self.config.algorithm.exploration_noise * noise, -1.0, 1.0)
 
     # --- one gradient step --------------------------------------------------------------------
     def next_values(self, next_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
