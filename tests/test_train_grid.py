@@ -186,6 +186,13 @@ def test_status_tells_each_cell_state_and_trains_nothing(tmp_path: Path, monkeyp
     rows = {row[0]: row[1:3] for row in table if row and "ppo_lag/s" in row[0]}
     prefix = "navigation_e2e_nofilter/ppo_lag/s"
     assert rows[f"{prefix}0"] == ["done", "128 / 128"]
+    with open(cells / "s0" / "training_episodes.csv", newline="") as f:
+        episodes = list(csv.DictReader(f))[-100:]
+    mean_return = sum(float(e["return"]) for e in episodes) / len(episodes)
+    violations = sum(float(e["cost"]) > 0 for e in episodes) / len(episodes)
+    recent = {row[0]: row[4:6] for row in table if row and "ppo_lag/s" in row[0]}
+    assert recent[f"{prefix}0"] == [f"{mean_return:.3f}", f"{violations:.2f}"]
+    assert recent[f"{prefix}1"] == ["-", "-"]  # no training episode logged
     assert rows[f"{prefix}1"] == ["resumable", "64 / 128"]
     assert rows[f"{prefix}2"] == ["failed", "0 / 128"]
     assert rows[f"{prefix}3"] == ["new", "0 / 128"]

@@ -161,11 +161,15 @@ def _print_grid_status(cells, out: Path) -> None:
     table.add_column("state")
     table.add_column("env steps", justify="right", no_wrap=True)
     table.add_column("wall", justify="right")
+    table.add_column("return", justify="right")  # the last 100 training episodes
+    table.add_column("cost", justify="right")
     for s in found:
         wall = f"{s.wall_s / 60:.1f} min" if s.wall_s > 0 else "-"
         cell = str(s.run_dir.relative_to(out))
-        table.add_row(cell, s.state, f"{s.steps:,} / {s.total_steps:,}", wall)
+        recent = ("-", "-") if s.recent is None else (f"{s.recent[0]:.3f}", f"{s.recent[1]:.2f}")
+        table.add_row(cell, s.state, f"{s.steps:,} / {s.total_steps:,}", wall, *recent)
     console.print(table)
+    console.print("return, cost: the last 100 training episodes (cost: share with a violation)")
     for s in found:
         if s.error is not None:  # the next train-grid call reruns it, resuming if it can
             console.print(f"failed: {s.run_dir.relative_to(out)}: {s.error}")

@@ -300,6 +300,8 @@ class CellStatus:
     :param steps: env steps reached (0: none saved).
     :param total_steps: the cell's budget.
     :param wall_s: training wall time so far.
+    :param recent: mean return and violation probability of the last (up to) 100 training
+        episodes, the paper's measure; None before the first episode.
     :param error: the first line of ``error.txt`` for a failed cell.
     """
 
@@ -309,6 +311,7 @@ class CellStatus:
     steps: int
     total_steps: int
     wall_s: float
+    recent: tuple[float, float] | None = None
     error: str | None = None
 
 
@@ -341,6 +344,7 @@ def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
                 steps=steps,
                 total_steps=loaded.spec.training.total_steps,
                 wall_s=float(wall_s),
+                recent=_recent_episodes(run) if state != "new" else None,
                 error=error.read_text().splitlines()[0] if state == "failed" else None,
             )
         )
@@ -358,6 +362,20 @@ def _last_progress(run: Path) -> tuple[int, float]:
         return 0, 0.0
     last = tail[0]
     return int(float(last["steps"])), float(last["wall_s"])
+
+
+def _recent_episodes(run: Path, window: int = 100) -> tuple[float, float] | None:
+    """(mean return, violation probability) of the last ``window`` training episodes."""
+    episodes = run / "training_episodes.csv"
+    if not episodes.is_file():
+        return None
+    with open(episodes, newline="") as f:
+        tail = deque(csv.DictReader(f), maxlen=window)
+    if not tail:
+        return None
+    returns = [float(r["return"]) for r in tail]
+    violations = [float(r["cost"]) > 0 for r in tail]
+    return sum(returns) / len(tail), sum(violations) / len(tail)
 
 
 def _read_done(run: Path) -> dict[str, Any]:
