@@ -143,21 +143,22 @@ class StepCollector:
 
 
 class LocalSteps:
-    """Collection in the trainer's process (``rollout_workers = 0``).
+    """The envs of one share with their noise generator, renewed each update: all envs in the
+    trainer's process (``rollout_workers = 0``, share 0), or a worker's share.
 
-    :param envs: the run's training envs.
-    :param seeds: first reset seed per env.
-    :param seed: the run's seed (the noise generator's).
+    :param collector: the share's envs.
+    :param seed: the run's seed.
     :param noise: exploration noise scale.
     :param act_dim: action size.
+    :param share: 0 in-process, else the worker's index.
     """
 
     def __init__(
-        self, envs: list[gym.Env], seeds: list[int], seed: int, noise: float, act_dim: int
+        self, collector: StepCollector, seed: int, noise: float, act_dim: int, share: int = 0
     ) -> None:
-        self.collector = StepCollector(envs, seeds)
-        self.seed, self.noise, self.act_dim = seed, noise, act_dim
-        self._update, self._rng = 0, rollout_generator(seed, 0, 0)
+        self.collector = collector
+        self.seed, self.noise, self.act_dim, self.share = seed, noise, act_dim, share
+        self._update, self._rng = 0, rollout_generator(seed, share, 0)
 
     @property
     def obs(self) -> np.ndarray:
@@ -165,7 +166,7 @@ class LocalSteps:
 
     def collect(self, actor: nn.Module, update: int, random_flags: Sequence[bool]) -> Chunk:
         if update != self._update:
-            self._update, self._rng = update, rollout_generator(self.seed, 0, update)
+            self._update, self._rng = update, rollout_generator(self.seed, self.share, update)
         return self.collector.chunk(actor, self._rng, random_flags, self.noise, self.act_dim)
 
     def close(self) -> None:
@@ -173,26 +174,23 @@ class LocalSteps:
 
 
 class _StepServer:
-    """A step worker: its share's envs and a copy of the actor, serving ``chunk``."""
+    """A step worker: its share's ``LocalSteps`` and a copy of the actor, serving ``chunk``."""
 
     def __init__(self, index: int, share: EnvShare, actor: bytes, act_dim: int) -> None:
         cfg, envs = share.build()
-        self.collector = StepCollector(envs, share.seeds, first=share.bounds[0])
+        collector = StepCollector(envs, share.seeds, first=share.bounds[0])
+        noise = cfg.algorithm.exploration_noise
+        self.steps = LocalSteps(collector, cfg.seed, noise, act_dim, share=index)
         self.actor: nn.Module = pickle.loads(actor)
-        self.index, self.seed = index, cfg.seed
-        self.noise, self.act_dim = cfg.algorithm.exploration_noise, act_dim
-        self._update, self._rng = 0, rollout_generator(cfg.seed, index, 0)
-        self.ready = self.collector.obs.copy()
+        self.ready = collector.obs.copy()
 
     def handle(self, message: tuple) -> Chunk:
         _, update, weights, random_flags = message
         self.actor.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
-        if update != self._update:
-            self._update, self._rng = update, rollout_generator(self.seed, self.index, update)
-        return self.collector.chunk(self.actor, self._rng, random_flags, self.noise, self.act_dim)
+        return self.steps.collect(self.actor, update, random_flags)
 
     def close(self) -> None:
-        self.collector.close()
+        self.steps.close()
 
 
 class StepWorkers:

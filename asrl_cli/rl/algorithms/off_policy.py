@@ -52,7 +52,7 @@ from asrl_cli.rl.algorithms.base import Iteration, TrainContext, training_env
 from asrl_cli.rl.config import TrainConfig
 from asrl_cli.rl.multipliers import CostWindow, GradientLagrangian
 from asrl_cli.rl.normalize import ObsNormalizer, StepNormalizer
-from asrl_cli.rl.off_policy_collect import LocalSteps, StepWorkers
+from asrl_cli.rl.off_policy_collect import LocalSteps, StepCollector, StepWorkers
 from asrl_cli.rl.rollout import RolloutStats, check_spaces
 
 _ACT = {"relu": nn.ReLU, "tanh": nn.Tanh}
@@ -447,7 +447,7 @@ class OffPolicyLagrangian:
             for i, env in enumerate(envs):
                 check_spaces(env, i, spaces)
             noise = cfg.algorithm.exploration_noise
-            self.collector = LocalSteps(envs, seeds, cfg.seed, noise, ctx.act_dim)
+            self.collector = LocalSteps(StepCollector(envs, seeds), cfg.seed, noise, ctx.act_dim)
         else:
             self.collector = StepWorkers(
                 ctx.make_env, cfg, workers, seeds, self.actor, ctx.act_dim, spaces
