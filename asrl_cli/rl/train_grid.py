@@ -345,10 +345,15 @@ def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
                 total_steps=loaded.spec.training.total_steps,
                 wall_s=float(wall_s),
                 recent=_recent_episodes(run) if state != "new" else None,
-                error=error.read_text().splitlines()[0] if state == "failed" else None,
+                error=_first_line(error) if state == "failed" else None,
             )
         )
     return found
+
+
+def _first_line(path: Path) -> str:
+    lines = path.read_text().splitlines()
+    return lines[0] if lines else f"{path.name} is empty"
 
 
 def _last_progress(run: Path) -> tuple[int, float]:
