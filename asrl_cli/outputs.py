@@ -7,7 +7,8 @@ time, and written so that nobody reads half a file or takes old results for new 
   first write. Then an exclusive ``fcntl.flock`` on a lock file (``OUT/.asrl-lock``; beside a
   file output, ``.<name>.asrl-lock``) holds it until the command ends: a second command on the
   same output is refused with the first one's pid, and the kernel drops the lock of a process
-  that died, so a stale lock file never blocks.
+  that died, so a stale lock file never blocks. ``holder_of(path)`` tells, without writing,
+  which live command holds a directory.
 - ``write_json`` writes strict JSON: a figure that has no value (NaN, an infinite bound) is
   ``null``, because Python's ``NaN`` token is not JSON and jq, JavaScript or a strict parser
   refuse the whole file. Readers take ``null`` in a number's place as "no value".
@@ -326,9 +327,7 @@ class _Lock:
                 raise OutputError(
                     f"{label} {target}: cannot write there ({exc.strerror})"
                 ) from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
+            if not _flock_soon(fd):
                 holder = _read_holder(fd)
                 os.close(fd)
                 raise OutputBusy(
@@ -364,6 +363,39 @@ class _Lock:
             pass
         os.close(self.fd)  # drops the lock
         self.fd = None
+
+
+def _flock_soon(fd: int, tries: int = 5) -> bool:
+    """An exclusive flock, retried for a few milliseconds: ``holder_of`` takes a shared lock
+    for an instant to look, and that look must not refuse a command that starts meanwhile."""
+    for attempt in range(tries):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if attempt + 1 < tries:
+                time.sleep(0.01)
+    return False
+
+
+def holder_of(path: str | Path) -> str | None:
+    """Who holds output directory ``path`` now ("asrl train, pid 123, since 10:41:11"), or
+    None if no live command does. Only reads: it creates no lock file."""
+    if fcntl is None:  # pragma: no cover
+        return None
+    try:
+        fd = os.open(Path(path) / LOCK_NAME, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:  # no lock file: nobody has held it, or the last holder ended cleanly
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _read_holder(fd)
+        fcntl.flock(fd, fcntl.LOCK_UN)  # free: a stale file of a process that died
+        return None
+    finally:
+        os.close(fd)
 
 
 def _read_holder(fd: int) -> str:

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from asrl_cli import outputs
 from asrl_cli.cli import app
 
 TIMING = {"wall_s", "sps", "rollout_s", "env_s", "update_s"}
@@ -204,3 +205,51 @@ def test_status_tells_each_cell_state_and_trains_nothing(tmp_path: Path, monkeyp
     # a cell directory of another scenario text is refused, as a run would refuse it
     refused = _status(out, "0", "--set", "world.n_agents=3")
     assert refused.exit_code == 2 and "another scenario text" in refused.output
+
+
+def test_a_cell_trained_elsewhere_is_running_not_failed_and_is_left_alone(
+    tmp_path: Path, monkeypatch
+) -> None:
+    # Two grids on one --out share a long grid's work: a cell the other one holds is neither
+    # trained beside it nor marked failed, and --status names who trains it.
+    from asrl_cli.commands._common import console
+
+    monkeypatch.setattr(console, "width", 100)
+    out = tmp_path / "grid"
+    held = out / "navigation_e2e_nofilter" / "ppo_lag" / "s1"
+    code = (
+        "import time\nfrom asrl_cli import outputs\n"
+        f"claim = outputs.claim_dir({str(held)!r}, command='asrl train-grid')\n"
+        "claim.__enter__()\nprint('held', flush=True)\ntime.sleep(300)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    holder = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline().strip() == b"held"
+        result = _status(out, "0,1")
+        assert result.exit_code == 0, result.output
+        text = " ".join(result.output.split())
+        states = [[c.strip() for c in line.split("│")[1:3]] for line in result.output.splitlines()]
+        assert ["navigation_e2e_nofilter/ppo_lag/s1", "running"] in states
+        assert "1 running, 1 new" in text
+        assert f"asrl train-grid, pid {holder.pid}" in text
+
+        result = CliRunner().invoke(
+            app,
+            [
+                "train-grid", "navigation_e2e_nofilter", "--algorithms", "ppo_lag", "--seeds",
+                "0,1", "--steps", "128", "--out", str(out), *TINY,
+            ],
+        )  # fmt: skip
+        assert result.exit_code == 1, result.output
+        skipped = f"skipped: cell {held} is being written by another asrl command"
+        assert f"{skipped} (asrl train-grid, pid {holder.pid}" in " ".join(result.output.split())
+        assert (out / "navigation_e2e_nofilter" / "ppo_lag" / "s0" / "done.json").is_file()
+        assert sorted(p.name for p in held.iterdir()) == [outputs.LOCK_NAME]  # untouched
+    finally:
+        holder.kill()  # SIGKILL: its lock file stays, the kernel drops its lock
+        holder.wait()
+    result = _status(out, "0,1")
+    assert "1 done, 1 new" in " ".join(result.output.split()), result.output
+    _grid(out, workers=1)  # seeds 0, 1: the cell is free again
+    assert (held / "done.json").is_file() and not (held / outputs.LOCK_NAME).exists()

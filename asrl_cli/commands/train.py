@@ -105,14 +105,14 @@ def train_grid(
         bool,
         typer.Option(
             "--status",
-            help="Show where each cell stands (done, resumable at N steps, failed, new; a cell "
-            "training now shows as resumable) and exit; trains nothing.",
+            help="Show where each cell stands (running, done, resumable at N steps, failed, "
+            "new) and exit; trains nothing.",
         ),
     ] = False,
 ) -> None:
     """Train algorithms x seeds x scenarios as resumable cells: a finished run is not rerun,
     an interrupted one resumes from its checkpoint."""
-    from asrl_cli.rl.train_grid import TrainCellsFailed, build_cells, run_train_grid
+    from asrl_cli.rl.train_grid import BUSY, TrainCellsFailed, build_cells, run_train_grid
 
     check_backend(backend)
     names = [a.strip() for a in algorithms.split(",") if a.strip()]
@@ -136,7 +136,10 @@ def train_grid(
         results = run_train_grid(cells, out, workers, backend.value, on_cell)
     except TrainCellsFailed as exc:
         for path, text in exc.failures:
-            report(f"error: {path}: {text.splitlines()[0]}")
+            if text.startswith(BUSY):  # trained by another command: not failed, not done here
+                report(f"skipped: {text.removeprefix(BUSY)}")
+            else:
+                report(f"error: {path}: {text.splitlines()[0]}")
         raise typer.Exit(1) from None
     for r in results:
         best = r.done.get("best_eval") or {}
@@ -171,9 +174,11 @@ def _print_grid_status(cells, out: Path) -> None:
     console.print(table)
     console.print("return, cost: the last 100 training episodes (cost: share with a violation)")
     for s in found:
+        if s.holder is not None:
+            console.print(f"running: {s.run_dir.relative_to(out)}: {s.holder}")
         if s.error is not None:  # the next train-grid call reruns it, resuming if it can
             console.print(f"failed: {s.run_dir.relative_to(out)}: {s.error}")
-    states = ("done", "resumable", "failed", "new")
+    states = ("running", "done", "resumable", "failed", "new")
     counts = {state: sum(s.state == state for s in found) for state in states}
     left = sum(max(s.total_steps - s.steps, 0) for s in found if s.state != "done")
     summary = ", ".join(f"{n} {state}" for state, n in counts.items() if n)

@@ -10,6 +10,9 @@ Resumable, like `asrl grid`: a finished cell (``done.json``) is never rerun; a c
 ``checkpoints/resume.pt`` continues from it (a killed grid loses at most the update in flight of
 each running cell); a cell with neither starts over. A cell directory that holds a run of a
 different scenario text (other overrides, an edited file) is refused, so results are not mixed.
+A cell's directory is held while it trains (`asrl_cli.outputs.claim_dir`, as `asrl train` holds
+its run): two grids on one ``--out`` can share the work of a long grid, each training the cells
+the other is not, and ``--status`` tells a cell that trains now from one that was killed.
 
 Each cell runs in its own process (``spawn``, one per run, on the local pool or as a Ray task
 of one CPU), with ``training.rollout_workers=0`` unless the grid's overrides set it: the grid
@@ -38,6 +41,9 @@ if TYPE_CHECKING:
     from asrl_cli.scenario.registry import LoadedScenario
 
 DONE = "done.json"
+BUSY = "busy: "
+"""How the failure text of a cell held by another command begins: it gets no error.txt (it
+is not failed, it is training elsewhere)."""
 
 
 @dataclass
@@ -80,11 +86,14 @@ def cell_run_dir(out: Path, cell: TrainCell, scenario_name: str) -> Path:
 
 
 def run_training_cell(cell: TrainCell, run_dir: str, parent_pid: int | None = None) -> str | None:
-    """Bring one cell up to date in this process; its failure as text (None: done)."""
+    """Bring one cell up to date in this process; its failure as text (None: done). A cell
+    that another command is training now fails with text that starts with ``BUSY``."""
     if parent_pid is not None:
         die_with_parent(parent_pid)
     try:
         _run_cell(cell, Path(run_dir))
+    except outputs.OutputBusy as exc:
+        return f"{BUSY}{exc}"
     except Exception as exc:
         return f"{type(exc).__name__}: {exc}\n\n{traceback.format_exc()}"
     return None
@@ -98,32 +107,38 @@ def _run_cell(cell: TrainCell, run: Path) -> None:
     if (run / DONE).is_file():
         return
     compiled = compile_file(cell.scenario, cell.all_overrides())
-    resolved = run / session.RESOLVED
-    _check_same_scenario(run, compiled.loaded)
-    run.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(compiled.loaded.standalone_text(), resolved)
-    resume = (run / "checkpoints" / "resume.pt").is_file()
-    config = None if resume else compiled.spec.training
-    if not resume and (run / "config.json").exists():
-        (run / "config.json").unlink()  # killed before its first update: start over
-    result = train(
-        session.ScenarioEnvs(resolved),
-        config,
-        run,
-        scenario_text=compiled.loaded.record_text,
-        resume=resume,
-        progress=False,
-    )
-    done = {
-        "cell": asdict(cell),
-        "updates": result.updates,
-        "steps": result.global_step,
-        "wall_s": result.wall_s,
-        "final_lambda": result.final_lambda,
-        "best_eval": result.best_eval,
-        "last_eval": result.last_eval,
-    }
-    outputs.write_json(run / DONE, done)
+    # held from here to done.json, as `asrl train` holds its run: a second grid on the same
+    # --out, or `asrl train --resume` of this cell, is refused instead of writing beside it
+    with outputs.claim_dir(
+        run, command="asrl train-grid", need_bytes=session.RUN_SPACE_BYTES, label="cell"
+    ):
+        if (run / DONE).is_file():  # finished by the holder before us
+            return
+        resolved = run / session.RESOLVED
+        _check_same_scenario(run, compiled.loaded)
+        atomic_write_text(compiled.loaded.standalone_text(), resolved)
+        resume = (run / "checkpoints" / "resume.pt").is_file()
+        config = None if resume else compiled.spec.training
+        if not resume and (run / "config.json").exists():
+            (run / "config.json").unlink()  # killed before its first update: start over
+        result = train(
+            session.ScenarioEnvs(resolved),
+            config,
+            run,
+            scenario_text=compiled.loaded.record_text,
+            resume=resume,
+            progress=False,
+        )
+        done = {
+            "cell": asdict(cell),
+            "updates": result.updates,
+            "steps": result.global_step,
+            "wall_s": result.wall_s,
+            "final_lambda": result.final_lambda,
+            "best_eval": result.best_eval,
+            "last_eval": result.last_eval,
+        }
+        outputs.write_json(run / DONE, done)
 
 
 class TrainCellsFailed(RuntimeError):
@@ -212,8 +227,9 @@ def run_train_grid(
     def finished(i: int, error: str | None) -> None:
         if error is not None:
             failures.append((dirs[i], error))
-            dirs[i].mkdir(parents=True, exist_ok=True)
-            (dirs[i] / "error.txt").write_text(error)
+            if not error.startswith(BUSY):
+                dirs[i].mkdir(parents=True, exist_ok=True)
+                (dirs[i] / "error.txt").write_text(error)
             return
         (dirs[i] / "error.txt").unlink(missing_ok=True)
         result = TrainCellResult(cells[i], dirs[i], i in ran, _read_done(dirs[i]))
@@ -294,15 +310,16 @@ def _check_same_scenario(run: Path, loaded: LoadedScenario) -> None:
 class CellStatus:
     """Where one cell stands, read from its run directory without training.
 
-    :param state: ``done`` (``done.json``), ``failed`` (``error.txt`` of the last call; it
-        resumes from ``steps`` if that is above 0), ``resumable`` (``checkpoints/resume.pt``)
-        or ``new``.
+    :param state: ``running`` (a live command holds its directory), ``done``
+        (``done.json``), ``failed`` (``error.txt`` of the last call; it resumes from ``steps``
+        if that is above 0), ``resumable`` (``checkpoints/resume.pt``) or ``new``.
     :param steps: env steps reached (0: none saved).
     :param total_steps: the cell's budget.
     :param wall_s: training wall time so far.
     :param recent: mean return and violation probability of the last (up to) 100 training
         episodes, the paper's measure; None before the first episode.
     :param error: the first line of ``error.txt`` for a failed cell.
+    :param holder: for a running cell, the command that trains it (command, pid, since).
     """
 
     cell: TrainCell
@@ -313,6 +330,7 @@ class CellStatus:
     wall_s: float
     recent: tuple[float, float] | None = None
     error: str | None = None
+    holder: str | None = None
 
 
 def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
@@ -327,7 +345,10 @@ def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
         _check_same_scenario(run, loaded)
         steps, wall_s = _last_progress(run)
         error = run / "error.txt"
-        if (run / DONE).is_file():
+        holder = outputs.holder_of(run)
+        if holder is not None:
+            state = "running"
+        elif (run / DONE).is_file():
             done = _read_done(run)
             state, steps, wall_s = "done", int(done.get("steps", steps)), done.get("wall_s", wall_s)
         elif error.is_file():
@@ -346,6 +367,7 @@ def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
                 wall_s=float(wall_s),
                 recent=_recent_episodes(run) if state != "new" else None,
                 error=_first_line(error) if state == "failed" else None,
+                holder=holder,
             )
         )
     return found
