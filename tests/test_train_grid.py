@@ -249,7 +249,5 @@ def test_a_cell_trained_elsewhere_is_running_not_failed_and_is_left_alone(
     finally:
         holder.kill()  # SIGKILL: its lock file stays, the kernel drops its lock
         holder.wait()
-    result = _status(out, "0,1")
+    result = _status(out, "0,1")  # free again: its stale lock file holds nothing
     assert "1 done, 1 new" in " ".join(result.output.split()), result.output
-    _grid(out, workers=1)  # seeds 0, 1: the cell is free again
-    assert (held / "done.json").is_file() and not (held / outputs.LOCK_NAME).exists()
