@@ -90,10 +90,10 @@ def test_polyak_update_of_actor_and_critics() -> None:
         torch.testing.assert_close(a, 0.9 * b + 0.1 * o)
 
 
-def _fill(buf: ReplayBuffer, steps: int) -> None:
+def _fill(buf: ReplayBuffer, steps: int, start: int = 0) -> None:
     """Step t: obs 10 t + env, action t, reward t, cost 0; env 1 truncates at odd t (final obs
     -10 t), env 0 terminates at t = 2."""
-    for t in range(steps):
+    for t in range(start, start + steps):
         trunc = np.array([False, t % 2 == 1])
         term = np.array([t == 2, False])
         finals = {1: np.full(OBS, -10.0 * t, dtype=np.float32)} if trunc[1] else {}
@@ -170,6 +170,35 @@ def test_a_mapped_replay_ring_reopens_with_what_it_held(tmp_path: Path) -> None:
         next_obs[last & (env == 1), 0], torch.full_like(next_obs[last & (env == 1), 0], -50.0)
     )
     assert float(done[last].sum()) == 0.0  # both still bootstrap
+
+
+def test_a_wrapped_ring_resumed_after_a_kill_skips_the_rows_written_after_its_state(
+    tmp_path: Path,
+) -> None:
+    """A run killed mid-epoch had written rows past its saved state; their truncation finals
+    died with it. The reopened ring samples only whole, consistent transitions of its state."""
+    buf = ReplayBuffer(capacity=20, num_envs=2, obs_dim=OBS, act_dim=ACT, directory=tmp_path)
+    buf.start(np.stack([np.full(OBS, float(k), dtype=np.float32) for k in range(2)]))
+    _fill(buf, 12)  # 10 rows: wrapped, steps 3..11 held, row 2 pending
+    state = buf.state_dict()
+    _fill(buf, 3, start=12)  # the killed epoch: steps 12..14, truncations at 13 (in memory)
+    del buf
+
+    again = ReplayBuffer(20, 2, OBS, ACT, directory=tmp_path, state=state, unsaved_rows=3)
+    assert again.restored and (again.row, again.size) == (2, 6)
+    obs, act, reward, _, done, next_obs = again.sample(2000, torch.Generator().manual_seed(4))
+    assert sorted({int(a) for a in act[:, 0]}) == list(range(6, 12))  # rows 3..5 left out
+    for i in range(2000):
+        t, env = int(act[i, 0]), int(obs[i, 0]) % 10
+        assert obs[i, 0] == 10.0 * t + env and reward[i] == t
+        if env == 1 and t % 2 == 1:
+            assert next_obs[i, 0] == -10.0 * t
+        elif t < 11:  # step 11 leads to the pending row, which the resumed envs replace
+            assert next_obs[i, 0] == 10.0 * (t + 1) + env
+    # as the resumed run writes those rows again, they count again
+    again.start(np.full((2, OBS), 120.0, dtype=np.float32))
+    _fill(again, 4, start=12)
+    assert again.size == 9
 
 
 def test_replay_files_of_another_shape_are_not_reopened(tmp_path: Path) -> None:

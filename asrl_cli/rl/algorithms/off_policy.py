@@ -27,7 +27,9 @@ them (``../shared/baselines-notes.md`` 2.2):
 Resume: the networks, optimisers, lambda and normaliser are saved in resume.pt; the replay
 buffer (1M transitions are hundreds of MB) lives in ``checkpoints/replay/`` as memory-mapped
 ``.npy`` files, and resume.pt holds its counters. A resumed run samples what it had collected:
-it differs from an uninterrupted one only by the envs' fresh episodes (as on-policy runs do).
+it differs from an uninterrupted one only by the envs' fresh episodes (as on-policy runs do)
+and, once the ring has wrapped, by the one epoch of rows that the killed run may have written
+over (see ``ReplayBuffer``).
 A run trained in memory (no run directory) or whose replay files are gone resumes with an
 empty buffer and learns again once it holds one batch.
 """
@@ -182,9 +184,12 @@ class ReplayBuffer:
     With a ``directory`` the arrays are ``.npy`` files mapped into memory (the OS writes them
     back, so they outlive a ``kill -9``), and ``state`` (a ``state_dict()`` saved with the
     run's other state) reopens them: a resumed run samples the transitions it had collected.
-    Rows written after that state was saved are not counted (they lie beyond ``row``); once the
-    ring has wrapped, they have replaced the oldest transitions, which is the one difference
-    from an uninterrupted run besides the envs' fresh episodes.
+    A killed run may have written up to ``unsaved_rows`` rows past the saved ``row`` before it
+    died; their truncation finals died with it, and the last of them mixes a new observation
+    with an old action. So the reopened ring leaves those rows (and the oldest transitions they
+    overwrote) out of sampling until the resumed run writes them again: once the ring has
+    wrapped, that is the one difference from an uninterrupted run besides the envs' fresh
+    episodes.
 
     :param capacity: transitions in total.
     :param num_envs: envs stepped together.
@@ -192,6 +197,8 @@ class ReplayBuffer:
     :param act_dim: action size.
     :param directory: where the arrays live; None: in memory.
     :param state: a saved ``state_dict()`` to reopen (needs ``directory``).
+    :param unsaved_rows: how many rows a run can write between two saved states (the vector
+        steps of an update).
     """
 
     _FIELDS: ClassVar[dict[str, tuple[str, type]]] = {
@@ -212,6 +219,7 @@ class ReplayBuffer:
         act_dim: int,
         directory: Path | None = None,
         state: dict[str, Any] | None = None,
+        unsaved_rows: int = 0,
     ) -> None:
         self.rows = max(2, capacity // num_envs)
         self.num_envs = num_envs
@@ -233,7 +241,7 @@ class ReplayBuffer:
         self.restored = False
         if reopened:
             assert state is not None
-            self._restore_counters(state)
+            self._restore_counters(state, unsaved_rows)
 
     # --- storage ----------------------------------------------------------------------------
     def _shape(self, tail: dict[str, tuple[int, ...]], name: str) -> tuple[int, ...]:
@@ -268,14 +276,21 @@ class ReplayBuffer:
         self._arrays = arrays
         return True
 
-    def _restore_counters(self, state: dict[str, Any]) -> None:
+    def _restore_counters(self, state: dict[str, Any], unsaved_rows: int) -> None:
         self.row, self.size = int(state["row"]), int(state["size"])
         keys, values = state["final_keys"], state["final_values"]
         self.finals = {int(k): v.clone() for k, v in zip(keys.tolist(), values, strict=True)}
+        # rows row+1 .. row+unsaved_rows may hold what the killed run wrote after this state:
+        # sample only the rows before them (they are written again before they count)
+        n = self.num_envs
+        self.size = max(0, min(self.size, self.rows - 1 - unsaved_rows))
+        for r in range(self.row + 1, self.row + 1 + min(unsaved_rows, self.rows - 1)):
+            for k in range(n):
+                self.finals.pop((r % self.rows) * n + k, None)
         # the pending row's observations are about to be replaced by the resumed envs' fresh
         # episodes; the transitions that led to them keep them as their final observation
         if self.size > 0:
-            prev, n = (self.row - 1) % self.rows, self.num_envs
+            prev = (self.row - 1) % self.rows
             for k in range(n):
                 if not self.done[prev, k] and not self.truncated[prev, k]:
                     self.finals[prev * n + k] = self.obs[self.row, k].clone()
@@ -460,6 +475,7 @@ class OffPolicyLagrangian:
             ctx.act_dim,
             directory=directory,
             state=self._replay_state,
+            unsaved_rows=cfg.algorithm.env_steps_per_update(cfg.num_envs),
         )
         if self._replay_state and not self.buffer.restored:
             warnings.warn(
