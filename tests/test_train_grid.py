@@ -64,6 +64,10 @@ def test_train_grid_cells_run_once_resume_and_match_across_workers(tmp_path: Pat
     stamp = (runs[0] / "progress.csv").stat().st_mtime_ns
     _grid(one, workers=1)
     assert (runs[0] / "progress.csv").stat().st_mtime_ns == stamp
+    # a call with some of the cells keeps the others in the manifest `asrl report` reads
+    _grid_steps(one, 128)  # seed 0 only
+    listed = json.loads((one / "train_grid.json").read_text())["cells"]
+    assert [c["run_dir"] for c in listed] == [str(r.relative_to(one)) for r in runs]
 
     # another scenario text for the same cell directories is refused before anything runs
     result = CliRunner().invoke(
@@ -251,3 +255,33 @@ def test_a_cell_trained_elsewhere_is_running_not_failed_and_is_left_alone(
         holder.wait()
     result = _status(out, "0,1")  # free again: its stale lock file holds nothing
     assert "1 done, 1 new" in " ".join(result.output.split()), result.output
+
+
+@pytest.mark.slow
+def test_a_cell_whose_process_dies_fails_alone(tmp_path: Path) -> None:
+    # an OOM kill (here: SIGKILL by hand) of one cell's process leaves the other cell training
+    out = tmp_path / "grid"
+    command = [
+        sys.executable, "-m", "asrl_cli.cli", "train-grid", "navigation_e2e_nofilter",
+        "--algorithms", "ppo_lag", "--seeds", "0,1", "--steps", "640", "--workers", "2",
+        "--out", str(out), *TINY,
+    ]  # fmt: skip
+    victim = out / "navigation_e2e_nofilter" / "ppo_lag" / "s1"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    grid = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and not (victim / "progress.csv").is_file():
+            time.sleep(0.05)
+        holder = json.loads((victim / outputs.LOCK_NAME).read_text())  # the cell's process
+        os.kill(holder["pid"], signal.SIGKILL)
+        output, _ = grid.communicate(timeout=300)
+    finally:
+        grid.kill()
+        grid.wait()
+    text = " ".join(output.decode().split())
+    assert grid.returncode == 1, text
+    assert "killed by signal SIGKILL" in (victim / "error.txt").read_text()
+    assert "killed by signal SIGKILL" in text
+    assert (out / "navigation_e2e_nofilter" / "ppo_lag" / "s0" / "done.json").is_file()
+    assert not (victim / "done.json").exists() and (victim / "checkpoints").is_dir()

@@ -134,6 +134,9 @@ def train_grid(
 
     try:
         results = run_train_grid(cells, out, workers, backend.value, on_cell)
+    except KeyboardInterrupt:
+        report("interrupted: run the same command again to resume the cells from their last update")
+        raise typer.Exit(130) from None
     except TrainCellsFailed as exc:
         for path, text in exc.failures:
             if text.startswith(BUSY):  # trained by another command: not failed, not done here

@@ -24,23 +24,27 @@ from __future__ import annotations
 import csv
 import json
 import multiprocessing
+import multiprocessing.connection
 import os
+import signal
 import traceback
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from asrl_cli import outputs
-from asrl_cli.child_process import die_with_parent
+from asrl_cli.child_process import die_with_parent, init_pool_worker
 from asrl_cli.rl.checkpoint import atomic_write_text
 
 if TYPE_CHECKING:
     from asrl_cli.scenario.registry import LoadedScenario
 
 DONE = "done.json"
+ERROR = "error.txt"
 BUSY = "busy: "
 """How the failure text of a cell held by another command begins: it gets no error.txt (it
 is not failed, it is training elsewhere)."""
@@ -86,8 +90,9 @@ def cell_run_dir(out: Path, cell: TrainCell, scenario_name: str) -> Path:
 
 
 def run_training_cell(cell: TrainCell, run_dir: str, parent_pid: int | None = None) -> str | None:
-    """Bring one cell up to date in this process; its failure as text (None: done). A cell
-    that another command is training now fails with text that starts with ``BUSY``."""
+    """Bring one cell up to date in this process; its failure as text (None: done), also
+    written to the cell's ``error.txt``. A cell that another command is training now fails
+    with text that starts with ``BUSY`` and gets no error.txt."""
     if parent_pid is not None:
         die_with_parent(parent_pid)
     try:
@@ -95,8 +100,20 @@ def run_training_cell(cell: TrainCell, run_dir: str, parent_pid: int | None = No
     except outputs.OutputBusy as exc:
         return f"{BUSY}{exc}"
     except Exception as exc:
-        return f"{type(exc).__name__}: {exc}\n\n{traceback.format_exc()}"
+        text = f"{type(exc).__name__}: {exc}\n\n{traceback.format_exc()}"
+        record_failure(Path(run_dir), text)
+        return text
     return None
+
+
+def record_failure(run: Path, text: str) -> None:
+    """``error.txt`` of a failed cell (what ``--status`` shows until a later call ends it);
+    a disk too full for it must not hide the failure itself."""
+    try:
+        run.mkdir(parents=True, exist_ok=True)
+        outputs.write_text(run / ERROR, text)
+    except OSError:
+        pass
 
 
 def _run_cell(cell: TrainCell, run: Path) -> None:
@@ -139,6 +156,7 @@ def _run_cell(cell: TrainCell, run: Path) -> None:
             "last_eval": result.last_eval,
         }
         outputs.write_json(run / DONE, done)
+        (run / ERROR).unlink(missing_ok=True)  # an earlier call's failure is over
 
 
 class TrainCellsFailed(RuntimeError):
@@ -206,32 +224,18 @@ def run_train_grid(
         _check_same_scenario(run, loaded)
         dirs.append(run)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(
-        json.dumps(
-            {
-                "cells": [
-                    {**asdict(c), "run_dir": str(d.relative_to(out))}
-                    for c, d in zip(cells, dirs, strict=True)
-                ]
-            },
-            indent=2,
-        )
-        + "\n",
-        out / "train_grid.json",
-    )
+    _add_to_manifest(out, cells, dirs)
     todo = [i for i, d in enumerate(dirs) if not (d / DONE).is_file()]
     ran = set(todo)
     results: dict[int, TrainCellResult] = {}
     failures: list[tuple[Path, str]] = []
 
-    def finished(i: int, error: str | None) -> None:
+    def finished(i: int, error: str | None, crashed: bool = False) -> None:
         if error is not None:
             failures.append((dirs[i], error))
-            if not error.startswith(BUSY):
-                dirs[i].mkdir(parents=True, exist_ok=True)
-                (dirs[i] / "error.txt").write_text(error)
+            if crashed:  # its process died (or its Ray task failed): it wrote nothing
+                record_failure(dirs[i], error)
             return
-        (dirs[i] / "error.txt").unlink(missing_ok=True)
         result = TrainCellResult(cells[i], dirs[i], i in ran, _read_done(dirs[i]))
         results[i] = result
         if on_cell is not None:
@@ -246,7 +250,10 @@ def run_train_grid(
         calls = [(cells[i], str(dirs[i].absolute()), None) for i in todo]
 
         def done(k: int, value: Any, error: BaseException | None) -> None:
-            finished(todo[k], f"{type(error).__name__}: {error}" if error else value)
+            if error is not None:
+                finished(todo[k], f"{type(error).__name__}: {error}", crashed=True)
+            else:
+                finished(todo[k], value)
 
         run_tasks(run_training_cell, calls, workers, done)
     elif workers == 1 and todo:
@@ -261,32 +268,77 @@ def run_train_grid(
 
 
 def _run_pool(cells, dirs, todo, workers, finished) -> None:
+    """At most ``workers`` cells at once, each in a process of its own (spawned: torch and
+    casadi state of one run never reach the next). A process that dies -- an OOM kill, a
+    crash inside a solver -- fails its own cell only; the others train on."""
     ctx = multiprocessing.get_context("spawn")
-    # one process per run: a worker is replaced after each cell (torch and casadi state of one
-    # run never reach the next)
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                               max_tasks_per_child=1)  # fmt: skip
+    queue = deque(todo)
+    running: dict[Connection, tuple[int, BaseProcess]] = {}
     try:
-        futures: dict[Future, int] = {
-            pool.submit(run_training_cell, cells[i], str(dirs[i]), os.getpid()): i for i in todo
-        }
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            for future in done:
-                exc = future.exception()
-                finished(
-                    futures[future], f"{type(exc).__name__}: {exc}" if exc else future.result()
+        while queue or running:
+            while queue and len(running) < workers:
+                i = queue.popleft()
+                receive, send = ctx.Pipe(duplex=False)
+                process = ctx.Process(
+                    target=_cell_process,
+                    args=(cells[i], str(dirs[i]), os.getpid(), send),
+                    name=f"train-grid {dirs[i].name}",
                 )
+                process.start()
+                send.close()  # the child's end: EOF here once the child is gone
+                running[receive] = (i, process)
+            for receive in multiprocessing.connection.wait(list(running)):
+                i, process = running.pop(receive)
+                try:
+                    error, crashed = receive.recv(), False
+                except EOFError:  # died before it could answer
+                    error, crashed = None, True
+                receive.close()
+                process.join()
+                if crashed:
+                    error = _death(process)
+                finished(i, error, crashed=crashed)
     except BaseException:  # Ctrl-C: end the running cells now; their last updates are saved
-        processes = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
+        for _, process in running.values():
             process.terminate()
-        for process in processes:
+        for _, process in running.values():
             process.join(timeout=5)
+            if process.is_alive():
+                process.kill()
         raise
-    pool.shutdown(wait=True)
+
+
+def _cell_process(cell: TrainCell, run_dir: str, parent_pid: int, send: Connection) -> None:
+    init_pool_worker(parent_pid)  # dies with the grid; Ctrl-C is the grid's to handle
+    send.send(run_training_cell(cell, run_dir))
+    send.close()
+
+
+def _death(process: BaseProcess) -> str:
+    code = process.exitcode
+    if code is not None and code < 0:
+        name = signal.Signals(-code).name if -code in signal.valid_signals() else str(-code)
+        why = " (out of memory, or killed by hand?)" if -code == signal.SIGKILL else ""
+        return f"CellProcessDied: the cell's process was killed by signal {name}{why}"
+    return f"CellProcessDied: the cell's process exited with code {code} without a result"
+
+
+def _add_to_manifest(out: Path, cells: Sequence[TrainCell], dirs: Sequence[Path]) -> None:
+    """``train_grid.json`` lists every cell that any call trained in ``out`` (what `asrl
+    report OUT` reads): two grids sharing one --out, or a rerun of some cells, keep the
+    others listed."""
+    manifest = out / "train_grid.json"
+    with outputs.claim_file(manifest, command="asrl train-grid"):
+        listed: dict[str, dict[str, Any]] = {}
+        if manifest.is_file():
+            try:
+                listed = {c["run_dir"]: c for c in json.loads(manifest.read_text())["cells"]}
+            except (ValueError, KeyError, TypeError):
+                listed = {}  # unreadable: rebuilt from this call's cells
+        for cell, run in zip(cells, dirs, strict=True):
+            rel = str(run.relative_to(out))
+            listed[rel] = {**asdict(cell), "run_dir": rel}
+        outputs.write_json(manifest, {"cells": list(listed.values())})
 
 
 def _check_same_scenario(run: Path, loaded: LoadedScenario) -> None:
@@ -344,7 +396,7 @@ def grid_status(cells: Sequence[TrainCell], out: Path) -> list[CellStatus]:
         run = cell_run_dir(Path(out), cell, loaded.spec.name)
         _check_same_scenario(run, loaded)
         steps, wall_s = _last_progress(run)
-        error = run / "error.txt"
+        error = run / ERROR
         holder = outputs.holder_of(run)
         if holder is not None:
             state = "running"
