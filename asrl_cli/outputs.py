@@ -327,7 +327,12 @@ class _Lock:
                 raise OutputError(
                     f"{label} {target}: cannot write there ({exc.strerror})"
                 ) from None
-            if not _flock_soon(fd):
+            try:
+                taken = _flock_soon(fd)
+            except OSError as exc:
+                os.close(fd)
+                raise OutputError(f"{label} {target}: cannot lock it ({exc.strerror})") from None
+            if not taken:
                 holder = _read_holder(fd)
                 os.close(fd)
                 raise OutputBusy(
@@ -344,7 +349,8 @@ class _Lock:
                 break
             os.close(fd)
         self.fd = fd
-        info = {"pid": os.getpid(), "command": command, "started": time.strftime("%H:%M:%S")}
+        started = time.strftime("%Y-%m-%d %H:%M:%S")  # runs last days: the date too
+        info = {"pid": os.getpid(), "command": command, "started": started}
         try:
             os.ftruncate(fd, 0)
             os.write(fd, (json.dumps(info) + "\n").encode())
@@ -367,7 +373,9 @@ class _Lock:
 
 def _flock_soon(fd: int, tries: int = 5) -> bool:
     """An exclusive flock, retried for a few milliseconds: ``holder_of`` takes a shared lock
-    for an instant to look, and that look must not refuse a command that starts meanwhile."""
+    for an instant to look, and that look must not refuse a command that starts meanwhile.
+    A file system without flock (some NFS and FUSE mounts) counts as taken: the output is
+    written unlocked rather than refused."""
     for attempt in range(tries):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -375,6 +383,10 @@ def _flock_soon(fd: int, tries: int = 5) -> bool:
         except BlockingIOError:
             if attempt + 1 < tries:
                 time.sleep(0.01)
+        except OSError as exc:
+            if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                return True
+            raise
     return False
 
 
@@ -392,6 +404,8 @@ def holder_of(path: str | Path) -> str | None:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
             return _read_holder(fd)
+        except OSError:  # no flock on this file system: nothing can be told
+            return None
         fcntl.flock(fd, fcntl.LOCK_UN)  # free: a stale file of a process that died
         return None
     finally:

@@ -610,3 +610,21 @@ def test_ctrl_c_of_train_prints_the_checkpoint_and_the_resume_command(tmp_path):
     assert resumed.exit_code == 0, resumed.output
     updates = (run_dir / "progress.csv").read_text().strip().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in updates] == list(range(1, 21))
+
+
+def test_a_file_system_without_flock_writes_unlocked_not_refused(tmp_path, monkeypatch):
+    import errno
+
+    def flock_failing_with(code):
+        def flock(fd, op):
+            raise OSError(code, os.strerror(code))
+
+        return flock
+
+    monkeypatch.setattr(outputs.fcntl, "flock", flock_failing_with(errno.ENOLCK))  # some NFS
+    with outputs.claim_dir(tmp_path / "nfs", command="asrl eval"):
+        assert outputs.holder_of(tmp_path / "nfs") is None  # nothing can be told there
+    monkeypatch.setattr(outputs.fcntl, "flock", flock_failing_with(errno.EBADF))
+    with pytest.raises(outputs.OutputError, match="cannot lock it"):
+        with outputs.claim_dir(tmp_path / "odd", command="asrl eval"):
+            pass

@@ -362,9 +362,10 @@ class _OffPolicyBaseline(_Algorithm):
         ge=1,
         le=limits.MAX_BATCH,
         description="Steps of every env collected with the actor frozen before their gradient "
-        "steps are taken (the replay ratio is kept). 1 = OmniSafe (act, step, update); with "
-        "training.rollout_workers, each worker steps a chunk of its envs per message, so "
-        "workers pay only with chunks of tens of steps.",
+        "steps are taken (the replay ratio is kept; the chunk's gradient steps may sample any of "
+        "its transitions, and its lambda steps all read J_C after its episodes). 1 = OmniSafe "
+        "(act, step, update); with training.rollout_workers, each worker steps a chunk of its "
+        "envs per message, so workers pay only with chunks of tens of steps.",
     )
     actor_hidden: Hidden = Field((256, 256), description="Actor MLP (OmniSafe).")
     critic_hidden: Hidden = Field((256, 256), description="Critic MLPs (OmniSafe).")
@@ -383,9 +384,10 @@ class _OffPolicyBaseline(_Algorithm):
         100,
         ge=0,
         le=limits.MAX_TRAIN_STEPS,
-        description="lambda stays at its initial value until this many epochs have passed "
-        "(OmniSafe: 100, i.e. 204,800 steps); after that it takes one Adam step after every "
-        "vector-env step's gradient steps, as OmniSafe's DDPGLag/TD3Lag do.",
+        description="lambda stays at its initial value for the first warmup_epochs + 1 epochs "
+        "(OmniSafe tests epoch > warmup_epochs, counting from 0; its 100 freeze lambda for "
+        "206,848 steps); after that it takes one Adam step after every vector-env step's "
+        "gradient steps, as OmniSafe's DDPGLag/TD3Lag do.",
     )
     cost_window: int = Field(
         100, ge=1, le=limits.MAX_EVAL_EPISODES, description=f"Episodes in J_C ({SCRIPT}: 100)."

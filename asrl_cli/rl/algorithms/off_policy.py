@@ -21,7 +21,8 @@ them (``../shared/baselines-notes.md`` 2.2):
 * **actor loss**: ``(-Q_R(s, pi(s)) + lambda Q_C(s, pi(s))) / (1 + lambda)``; actor and target
   networks (Polyak ``polyak``) every ``policy_delay`` critic steps.
 * **lambda**: OmniSafe's Lagrange rule (Adam on ``-lambda (J_C - d)``, clamped at 0) after the
-  gradient steps of every vector-env step, once ``warmup_epochs`` epochs have passed; J_C is the
+  gradient steps of every vector-env step, once ``warmup_epochs + 1`` epochs have passed
+  (OmniSafe's ``epoch > warmup_epochs`` with epochs from 0); J_C is the
   violation probability of the last ``cost_window`` training episodes.
 
 Resume: the networks, optimisers, lambda and normaliser are saved in resume.pt; the replay
@@ -496,7 +497,7 @@ class OffPolicyLagrangian:
         sums = {"loss_q": 0.0, "loss_qc": 0.0, "q_mean": 0.0, "qc_mean": 0.0, "loss_pi": 0.0}
         critic_steps = actor_steps = 0
         first_step = (update - 1) * cfg.batch_size  # env steps before this epoch
-        warm = update - 1 > algo.warmup_epochs  # lambda learns after warmup_epochs epochs
+        warm = update - 1 > algo.warmup_epochs  # OmniSafe: 0-based epoch > warmup_epochs
         env_s = 0.0
         for chunk_start in range(0, per_env, algo.chunk_steps):
             # 1. collect chunk_steps vector steps with the actor frozen
