@@ -270,3 +270,19 @@ def test_ctrl_c_while_a_worker_starts_is_not_lost(
 def test_unpicklable_make_env_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(TypeError, match="picklable make_env"):
         train(lambda i: ToyHazardEnv(), toy_config(rollout_workers=2), tmp_path, progress=False)
+
+
+def test_a_failed_rollout_worker_stops_training_with_its_traceback_and_checkpoint(
+    tmp_path: Path,
+) -> None:
+    # `asrl train` then prints the worker's traceback, the last checkpoint and the resume
+    # command (exit 2), as for a full disk, instead of a traceback of the trainer
+    from asrl_cli.rl import session
+    from asrl_cli.rl.workers import RolloutWorkerError
+
+    failure = "rollout worker 1 (envs 2..3) failed:\nTraceback (most recent call last): ..."
+    with pytest.raises(session.TrainingStopped) as stopped:
+        with session._held(tmp_path / "run"):
+            raise RolloutWorkerError(failure)
+    assert not stopped.value.interrupted and stopped.value.reason == failure
+    assert stopped.value.run_dir == tmp_path / "run"

@@ -6,9 +6,9 @@ all `extends` and `--set` applied, `files_relative_to` naming the original's fol
 relative track and model paths still resolve), so `--resume DIR` needs nothing else.
 
 A run directory is held (`asrl_cli.outputs.claim_dir`) while it trains: a second `--resume`
-of the same run is refused. Training that stops early -- Ctrl-C, or a checkpoint that cannot
-be written (a full disk) -- ends in `TrainingStopped`, which names the run and its last
-checkpoint so the command line can say how to resume.
+of the same run is refused. Training that stops early -- Ctrl-C, a checkpoint that cannot
+be written (a full disk), a rollout worker that failed -- ends in `TrainingStopped`, which
+names the run and its last checkpoint so the command line can say how to resume.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from asrl_cli.envs.contract import action_heads_of
 from asrl_cli.envs.factory import compile_file, env_from_compiled
 from asrl_cli.rl.checkpoint import PolicyFileError, atomic_write_text, load_resume
 from asrl_cli.rl.trainer import TrainResult, train
+from asrl_cli.rl.workers import RolloutWorkerError
 from asrl_cli.scenario.training import TrainConfig
 
 RESOLVED = "scenario.yaml"
@@ -39,7 +40,8 @@ class TrainingStopped(Exception):
 
     :param run_dir: the run directory.
     :param reason: what stopped it, for people.
-    :param interrupted: True for Ctrl-C (exit 130), False for an output error (exit 2).
+    :param interrupted: True for Ctrl-C (exit 130), False for an output error or a failed
+        rollout worker (exit 2).
     """
 
     def __init__(self, run_dir: Path, reason: str, interrupted: bool):
@@ -157,4 +159,6 @@ def _held(run: Path) -> Iterator[None]:
             reason = str(outputs.no_space(Path(exc.filename or run), exc))
             raise TrainingStopped(run, reason, interrupted=False) from None
         except outputs.OutputError as exc:
+            raise TrainingStopped(run, str(exc), interrupted=False) from None
+        except RolloutWorkerError as exc:  # its message holds the worker's traceback
             raise TrainingStopped(run, str(exc), interrupted=False) from None
