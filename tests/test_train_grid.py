@@ -249,6 +249,7 @@ def test_a_cell_trained_elsewhere_is_running_not_failed_and_is_left_alone(
         skipped = f"skipped: cell {held} is being written by another asrl command"
         assert f"{skipped} (asrl train-grid, pid {holder.pid}" in " ".join(result.output.split())
         assert (out / "navigation_e2e_nofilter" / "ppo_lag" / "s0" / "done.json").is_file()
+        assert "best return" in result.output  # the table of the cells it did train
         assert sorted(p.name for p in held.iterdir()) == [outputs.LOCK_NAME]  # untouched
     finally:
         holder.kill()  # SIGKILL: its lock file stays, the kernel drops its lock

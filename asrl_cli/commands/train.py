@@ -124,9 +124,6 @@ def train_grid(
     if status:
         _print_grid_status(cells, out)
         return
-    table = Table(title=f"train-grid {out}")
-    for col in ("scenario", "algorithm", "seed", "steps", "best return", "best cost", "run"):
-        table.add_column(col, justify="right" if col in ("seed", "steps") else "left")
 
     def on_cell(result) -> None:
         state = "trained" if result.ran else "already done"
@@ -138,12 +135,21 @@ def train_grid(
         report("interrupted: run the same command again to resume the cells from their last update")
         raise typer.Exit(130) from None
     except TrainCellsFailed as exc:
+        if exc.results:
+            console.print(_grid_table(out, exc.results))
         for path, text in exc.failures:
             if text.startswith(BUSY):  # trained by another command: not failed, not done here
                 report(f"skipped: {text.removeprefix(BUSY)}")
             else:
                 report(f"error: {path}: {text.splitlines()[0]}")
         raise typer.Exit(1) from None
+    console.print(_grid_table(out, results))
+
+
+def _grid_table(out: Path, results) -> Table:
+    table = Table(title=f"train-grid {out}")
+    for col in ("scenario", "algorithm", "seed", "steps", "best return", "best cost", "run"):
+        table.add_column(col, justify="right" if col in ("seed", "steps") else "left")
     for r in results:
         best = r.done.get("best_eval") or {}
         table.add_row(
@@ -155,7 +161,7 @@ def train_grid(
             f"{best.get('cost_mean', float('nan')):.3f}",
             str(r.run_dir),
         )
-    console.print(table)
+    return table
 
 
 def _print_grid_status(cells, out: Path) -> None:

@@ -160,10 +160,11 @@ def _run_cell(cell: TrainCell, run: Path) -> None:
 
 
 class TrainCellsFailed(RuntimeError):
-    """Some cells raised; the rest are saved. Each traceback is in ``<run dir>/error.txt``."""
+    """Some cells raised (or are trained by another command); the rest are saved, and
+    ``results`` holds those that are done. Each traceback is in ``<run dir>/error.txt``."""
 
-    def __init__(self, failures: list[tuple[Path, str]]):
-        self.failures = failures
+    def __init__(self, failures: list[tuple[Path, str]], results: list[TrainCellResult]):
+        self.failures, self.results = failures, results
         first, text = failures[0]
         super().__init__(
             f"{len(failures)} cell(s) failed; the first, {first}: {text.splitlines()[0]}"
@@ -263,7 +264,7 @@ def run_train_grid(
     elif todo:
         _run_pool(cells, dirs, todo, workers, finished)
     if failures:
-        raise TrainCellsFailed(failures)
+        raise TrainCellsFailed(failures, [results[i] for i in sorted(results)])
     return [results[i] for i in range(len(cells))]
 
 
