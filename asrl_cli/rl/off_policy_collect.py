@@ -232,7 +232,9 @@ class StepWorkers:
         except BaseException:
             self.pool.terminate()
             raise
-        return _join(shares)
+        chunk = _join(shares)
+        self.obs = chunk.next_obs[-1]  # the current observations, as LocalSteps.obs
+        return chunk
 
     def close(self) -> None:
         self.pool.close()
