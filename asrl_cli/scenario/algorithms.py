@@ -178,7 +178,8 @@ class _OnPolicyBaseline(_Algorithm):
         ge=1,
         le=limits.MAX_EVAL_EPISODES,
         description=f"J_C is the violation probability of the last N training episodes ({SCRIPT}:"
-        " window_lens 100).",
+        " window_lens 100, as the issue asks; OmniSafe's code ignores window_lens and reads the "
+        "last 50, Metrics/EpCost's window in policy_gradient.py, so set 50 to match what ran).",
     )
 
     def env_steps_per_update(self, num_envs: int) -> int:
@@ -390,7 +391,11 @@ class _OffPolicyBaseline(_Algorithm):
         "gradient steps, as OmniSafe's DDPGLag/TD3Lag do.",
     )
     cost_window: int = Field(
-        100, ge=1, le=limits.MAX_EVAL_EPISODES, description=f"Episodes in J_C ({SCRIPT}: 100)."
+        100,
+        ge=1,
+        le=limits.MAX_EVAL_EPISODES,
+        description=f"Episodes in J_C ({SCRIPT}: window_lens 100; OmniSafe's code ignores it and "
+        "reads the last 50, Metrics/EpCost's window in ddpg.py, so set 50 to match what ran).",
     )
 
     def env_steps_per_update(self, num_envs: int) -> int:
