@@ -75,7 +75,12 @@ class TrainConfig(BaseModel):
         "0 to 2^63 - 1).",
     )
     torch_threads: int = Field(
-        1, ge=1, le=limits.MAX_ENVS, description="torch threads (1 measured fastest)."
+        1,
+        ge=1,
+        le=limits.MAX_ENVS,
+        description="torch threads (1 measured fastest for the PPO family's 64-wide nets; the "
+        "off-policy 256-wide gradient step takes 14.1 ms with 2 against 19.1 ms with 1 on a "
+        "2-core machine that runs nothing else: asrl_cli/rl/README.md).",
     )
     rollout_workers: (
         Annotated[int, Field(ge=0, le=limits.MAX_ENVS, strict=True)] | Literal["auto"]
