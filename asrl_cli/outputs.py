@@ -391,8 +391,8 @@ def _flock_soon(fd: int, tries: int = 5) -> bool:
 
 
 def holder_of(path: str | Path) -> str | None:
-    """Who holds output directory ``path`` now ("asrl train, pid 123, since 10:41:11"), or
-    None if no live command does. Only reads: it creates no lock file."""
+    """Who holds output directory ``path`` now ("asrl train, pid 123, since 2026-12-24
+    10:41:11"), or None if no live command does. Only reads: it creates no lock file."""
     if fcntl is None:  # pragma: no cover
         return None
     try:
